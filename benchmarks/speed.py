@@ -202,6 +202,12 @@ def set_eager(eager: bool):
         GridPooling.sparse = not eager
     except ImportError:
         pass
+    try:
+        from socialpose_plugin_gan.pool_hidden import PoolHiddenNet
+
+        PoolHiddenNet.sparse = not eager
+    except ImportError:
+        pass
 
 
 def fast_equals_eager(model, batches) -> float:
@@ -412,7 +418,7 @@ def write_markdown(path: Path, header: dict, peak: float, results: dict, rss: di
     lines += ["", "## Notes", "",
               "- *fast − eager*: the largest difference of the predictions (predicted agents' positions, "
               "scales, mode logits) between the fast paths and the plain eager path (`FAST = False` in "
-              "AutoBots, `GridPooling.sparse = False`), over test scenes and one training batch.",
+              "AutoBots, `GridPooling.sparse = False`, `PoolHiddenNet.sparse = False`), over test scenes and one training batch.",
               "- FLOPs: `torch.utils.flop_counter` (matmuls, attention; the sparse grid embedding's "
               "`embedding_bag` counted as 2 × entries × width); a training step's FLOPs include the "
               "backward pass. % of peak = FLOPs per scene × scenes per second / the matmul peak.",

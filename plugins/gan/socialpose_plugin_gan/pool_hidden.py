@@ -3,9 +3,14 @@
 For agent i, every agent j of the same scene (i itself included, as in the original) gives
 MLP([Linear(pos_j − pos_i) ⊕ s_j]) with s_j = [h_j ⊕ p_j]; the pooled vector is the element-wise
 max over j. The first MLP layer acts on a concatenation, so it splits exactly into a part on the
-relative-position embedding [B, N, N, e] and a part on the states [B, N, d] that broadcasts over
-i: the [B, N, N, e + d] concatenation is never built. Absent agents (padding, not observed at the
-step) are left out of the max; the MLP ends in a ReLU, so filling them with 0 leaves the max as is.
+relative-position embedding and a part on the states, computed once per agent and gathered: the
+concatenation is never built. Absent agents (padding, not observed at the step) are left out of
+the max; the MLP ends in a ReLU, so an agent with no pair pools to 0.
+
+The MLP runs only on the pairs of agents present at the step (``sparse``), gathered by index and
+max-reduced by scatter: padding makes a batch's dense [B, N, N] grid of pairs 2–3 times larger
+than its real pairs. ``sparse = False`` is the plain dense reference the tests and
+benchmarks/speed.py compare against.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ from torch import nn
 class PoolHiddenNet(nn.Module):
     """``forward(states, pos, vel, present) -> [B, N, out_dim]`` (same step interface as GridPooling)."""
 
+    sparse = True
+
     def __init__(self, state_dim: int, out_dim: int, embedding: int = 64, mlp: int = 512):
         super().__init__()
         self.out_dim = out_dim
@@ -26,12 +33,23 @@ class PoolHiddenNet(nn.Module):
         self.post = nn.Linear(mlp, out_dim)
 
     def pair_features(self, states, pos):
-        """[B, N(i), N(j), out_dim] before the max."""
+        """[B, N(i), N(j), out_dim] before the max, for every pair of the padded grid."""
         rel = pos[:, None, :, :] - pos[:, :, None, :]  # [B, i, j, 2]: j relative to i
         x = torch.relu(self.pre_rel(self.spatial(rel)) + self.pre_state(states)[:, None, :, :])
         return torch.relu(self.post(x))
 
     def forward(self, states, pos, vel, present):
-        x = self.pair_features(states, pos)
-        ok = present[:, :, None] & present[:, None, :]
-        return x.masked_fill(~ok[..., None], 0.0).amax(dim=2)
+        if not self.sparse:
+            x = self.pair_features(states, pos)
+            ok = present[:, :, None] & present[:, None, :]
+            return x.masked_fill(~ok[..., None], 0.0).amax(dim=2)
+        b, n = present.shape
+        scene, i, j = (present[:, :, None] & present[:, None, :]).nonzero(as_tuple=True)  # the real pairs
+        row_i, row_j = scene * n + i, scene * n + j
+        flat_pos = pos.reshape(b * n, 2)
+        rel = flat_pos[row_j] - flat_pos[row_i]
+        x = torch.relu(self.pre_rel(self.spatial(rel)) + self.pre_state(states.reshape(b * n, -1))[row_j])
+        y = torch.relu(self.post(x))  # [pairs, out_dim]
+        out = y.new_zeros(b * n, self.out_dim)
+        out = out.scatter_reduce(0, row_i[:, None].expand_as(y), y, reduce="amax", include_self=True)
+        return out.view(b, n, self.out_dim)
