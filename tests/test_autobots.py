@@ -89,3 +89,22 @@ def test_training_lowers_the_joint_loss(scenes):
     with torch.no_grad():
         after = model.backbone.loss(model(batch), batch).item()
     assert after < before
+
+
+def test_recomputing_the_decoder_in_backward_gives_the_same_gradients_with_dropout(scenes):
+    from socialpose_core.engine.trainer import make_model
+    from socialpose_core.testing import smoke_config
+
+    grads = []
+    for recompute in (False, True):
+        config = smoke_config("autobots", "3d", seed=0)
+        config = attrs.evolve(config, backbone_config={**config.backbone_config, "dropout": 0.2,
+                                                       "checkpoint_decoder": recompute})
+        model = make_model(config)
+        model.train()
+        batch = make_batch(config, scenes)
+        torch.manual_seed(3)
+        model.backbone.loss(model(batch), batch).backward()
+        grads.append(torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None]))
+    assert grads[0].abs().max() > 0
+    torch.testing.assert_close(grads[0], grads[1], rtol=0, atol=0)

@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from attrs import validators
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
 from socialpose_core.backbone import Backbone, TrainDefaults
 from socialpose_core.features import Features, Prediction
@@ -52,6 +53,9 @@ class AutoBotsConfig:
     kl_weight: float = 1.0
     adefde_weight: float = 100.0  # the reference's fixed factor on the best mode's ADE + FDE
     min_scale: float = 0.01  # reference min_stdev
+    # recompute each decoder layer's activations in the backward pass instead of keeping them: the
+    # decoder runs on B·K·N·T tokens and holds most of training's memory (benchmarks/speed.md)
+    checkpoint_decoder: bool = True
 
 
 # -- attention building blocks ------------------------------------------------------------------
@@ -321,13 +325,19 @@ class AutoBotJointDecoder(nn.Module):
         mem_allowed = unless_all(mem_mask)  # every mode of an agent reads its encoded steps
         mem_allowed = None if mem_allowed is None else never_empty(mem_allowed)[:, None, :]
         present = predicted[:, None, :, None].expand(b, k, n, t).reshape(b * k, n, t)
+
+        def run(layer, *args):
+            if c.checkpoint_decoder and self.training and torch.is_grad_enabled():
+                return checkpoint(layer, *args, use_reentrant=False)  # the RNG is replayed: same dropout masks
+            return layer(*args)
+
         for temporal, social in zip(self.temporal, self.social):
             for layer in temporal:
                 if x is None:
                     x = layer(None, memory, mem_allowed, table=(rows, classes))
                 else:
-                    x = layer(x, memory, mem_allowed)
-            x = social(x.reshape(b * k, n, t, d), present, b * k, n).reshape(b, k, n, t, d)
+                    x = run(layer, x, memory, mem_allowed)
+            x = run(social, x.reshape(b * k, n, t, d), present, b * k, n).reshape(b, k, n, t, d)
 
         out = self.output(x).permute(0, 2, 1, 3, 4)  # [B, N, K, T, 5]
         anchor = _last_position(batch)  # [B, N, 2]: predictions are offsets from it
