@@ -1,6 +1,6 @@
 """benchmarks/eth_ucy.md: the ETH/UCY leave-one-out protocol, trajectory only, beside published figures.
 
-    OMP_NUM_THREADS=2 python benchmarks/eth_ucy.py [--budget small] [--minutes 40] [--only NAME]
+    OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py [--budget small] [--minutes 40] [--only NAME]
 
 Observe 8, predict 12 at 2.5 fps; ADE/FDE averaged over all agents of the test scenes (as published);
 multimodal models report the best of their K modes per agent (Social-GAN: best of 20). Resumes per
@@ -45,16 +45,34 @@ def measure(backbone, scene, budget, root):
             "modes": m.get("modes", 1), "test_scenes": m["count"], "seconds": time.perf_counter() - start}
 
 
+def epochs(backbone: str, budget: str) -> str:
+    """Passes over the kept training scenes (every leave-one-out training split has more than the cap)."""
+    from socialpose_core.engine.budgets import get_budget
+    from socialpose_core.plugins import get_manager
+
+    b, cls = get_budget(budget), get_manager().backbone(backbone)
+    if backbone == "constant_velocity":
+        return "–"
+    if b.max_steps is None or b.max_train is None:
+        return str(cls.train_defaults.epochs)
+    return f"{b.max_steps * cls.train_defaults.batch_size / b.max_train:.1f}"
+
+
 def write(rows: Rows, budget: str):
     lines = [
         "# ETH/UCY leave-one-out, trajectory only", "",
-        f"Regenerate: `OMP_NUM_THREADS=2 python benchmarks/eth_ucy.py --budget {budget}` (resumes per row).", "",
+        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py --budget {budget}` (resumes per row).", "",
         f"Machine: {machine()}. Budget `{budget}` (optimiser steps and training scenes capped, see docs/design.md), "
         f"seed {SEED}; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over all agents of all test scenes; "
         "models with K > 1 modes report each agent's best of K. Data: ../shared/data/eth-ucy "
         "(as redistributed by the Social-GAN authors).", "",
-        "| backbone | " + " | ".join(SCENES) + " | average | published (Social-GAN Table 1) |",
-        "|---|" + "---|" * (len(SCENES) + 2),
+        "Each window of a recording gives one scene per pedestrian fully seen over it (its primary), with the "
+        "others seen at its last observed step; a scene's ADE is the mean over all its agents with a known "
+        "future and the table averages the scenes, so a window counts once per fully seen pedestrian, as the "
+        "published figures count every agent of every window. Epochs: passes over the training scenes the "
+        "budget keeps (optimiser steps × batch / training scenes).", "",
+        "| backbone | epochs | " + " | ".join(SCENES) + " | average | published (Social-GAN Table 1) |",
+        "|---|---|" + "---|" * (len(SCENES) + 2),
     ]
     for backbone in BACKBONES:
         cells, ades, fdes = [], [], []
@@ -70,7 +88,7 @@ def write(rows: Rows, budget: str):
             continue
         avg = f"{sum(ades) / len(ades):.2f} / {sum(fdes) / len(fdes):.2f}" if len(ades) == len(SCENES) else "(partial)"
         pub = PUBLISHED.get(backbone)
-        lines.append(f"| {backbone} | " + " | ".join(cells) + f" | {avg} | "
+        lines.append(f"| {backbone} | {epochs(backbone, budget)} | " + " | ".join(cells) + f" | {avg} | "
                      + (f"{pub[0]}: {pub[1]:.2f} / {pub[2]:.2f}" if pub else "–") + " |")
     missing = [f"{b}/{s}" for b in BACKBONES for s in SCENES if f"{b}/{s}" not in rows.rows]
     if missing:

@@ -1,6 +1,6 @@
 """benchmarks/pose_gain.md: every backbone without pose, with 2D and with 3D pose, same seed and budget.
 
-    OMP_NUM_THREADS=2 python benchmarks/pose_gain.py [--budget small] [--minutes 40] [--only NAME]
+    OMP_NUM_THREADS=1 python benchmarks/pose_gain.py [--budget small] [--minutes 40] [--only NAME]
 
 Rows already measured (benchmarks/results/pose_gain.json) are kept; rerun to fill the rest.
 Data: the synthetic crowd (built in) and the real Bandai walks (../shared/data/bandai-motion-2-train,
@@ -52,7 +52,7 @@ def measure(backbone: str, data: str, options: dict, budget: str, root: Path) ->
 def write(rows: Rows, budget: str):
     lines = [
         "# Pose gain: each backbone without pose, with 2D and with 3D pose", "",
-        f"Regenerate: `OMP_NUM_THREADS=2 python benchmarks/pose_gain.py --budget {budget}` (resumes per row; "
+        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/pose_gain.py --budget {budget}` (resumes per row; "
         "results kept in benchmarks/results/pose_gain.json).", "",
         f"Machine: {machine()}. Budget `{budget}` for every model, seed {SEED}; the pose models and their "
         "trajectory-only twins share every setting but the pose. ADE/FDE: most likely mode of the primary agent, "

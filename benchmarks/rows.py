@@ -46,7 +46,7 @@ def machine() -> str:
     import torch
 
     cpu = cpu_name()
-    return (f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads, "
+    return (f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}, torch threads {torch.get_num_threads()}, "
             f"Python {platform.python_version()}")
 
 

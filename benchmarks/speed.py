@@ -40,6 +40,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 HERE = Path(__file__).resolve().parent
 
@@ -64,7 +65,7 @@ def variants(name: str, backbone_cls) -> list[tuple[str, dict, int | None]]:
         out.append(("reference: k 3", {"k": 3}, None))
     elif name == "autobots":
         out[0] = ("ours = reference: K 6, hidden 128, tx 384, 16 heads, batch 64", {}, 64)
-        out.append(("attention_dropout 0 (fused attention in training)", {"attention_dropout": 0.0}, 64))
+        out.append(("checkpoint_decoder false (decoder activations kept, not recomputed)", {"checkpoint_decoder": False}, 64))
     return out
 
 
@@ -232,14 +233,14 @@ def fast_equals_eager(model, batches) -> float:
 
 
 def interleaved_training(models: dict, batches: list, steps: int, device: str = "cpu", flops: dict = None,
-                         max_seconds: float = 45.0) -> dict:
+                         max_seconds: float = 20.0) -> dict:
     """{key: median step seconds}: the models step in turn on the same batches; the first, untimed,
     step of each is counted by the FLOP counter into ``flops`` (FLOPs of the step) when given."""
     times = {k: [] for k in models}
     started = time.perf_counter()
     for i in range(steps + 1):
-        if i > 2 and time.perf_counter() - started > max_seconds:
-            break  # heavy models: two timed steps each are enough for the default run's 10 minutes
+        if i > 1 and time.perf_counter() - started > max_seconds:
+            break  # heavy models: fewer timed steps, so the default run stays within 10 minutes
         for key, (config, model, optimizers) in models.items():
             batch = batches[key][i % len(batches[key])]
             if i == 0 and flops is not None:
@@ -292,8 +293,13 @@ def rss_worker(epochs: int):
     print(json.dumps({"epochs": epochs, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 
 
-def peak_rss(epochs: int, threads: int) -> float:
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+# glibc's fixed mmap threshold: freed activations above it go back to the system at once, instead
+# of staying in a heap that fragments (its default threshold grows with the freed blocks)
+MMAP_THRESHOLD = {"MALLOC_MMAP_THRESHOLD_": "4194304"}
+
+
+def peak_rss(epochs: int, threads: int, env_extra: Optional[dict] = None) -> float:
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), **(env_extra or {})}
     out = subprocess.run([sys.executable, __file__, "--rss-worker", str(epochs)], env=env, capture_output=True,
                          text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])["peak_rss_mib"]
@@ -375,7 +381,7 @@ def write_markdown(path: Path, header: dict, peak: float, results: dict, rss: di
              f"- this CPU's measured float32 matmul peak at {header['threads']} thread(s): {peak:.0f} GFLOP/s",
              f"- data: {args.data} scenes of {header['agents']:.1f} agents on average, 9 + 12 steps, 3D pose; "
              f"train batches of the backbone's batch size, latency over {args.latency_scenes} test scenes "
-             f"(batch 1, {args.passes} passes, mean ± std), up to {args.steps} timed training steps (median; 2 where a model's steps pass 45 s)",
+             f"(batch 1, {args.passes} passes, mean ± std), up to {args.steps} timed training steps (median; fewer once a model's steps pass 20 s)",
              "", "## Every backbone", "",
              "| backbone | configuration | pose | batch | train scenes/s | batch-1 latency ms | train GFLOP/scene | "
              "train % of peak | inference GFLOP/scene | inference % of peak | fast − eager |"
@@ -414,7 +420,10 @@ def write_markdown(path: Path, header: dict, peak: float, results: dict, rss: di
     if rss:
         lines += ["", "## Memory: autobots + 3D pose training at batch 64 (engine.trainer.train, own process)", "",
                   f"- peak RSS, 1 epoch: {rss[1]:.0f} MiB; 3 epochs: {rss[3]:.0f} MiB "
-                  f"({100 * (rss[3] / rss[1] - 1):+.1f} %; the reference trains in 6.5 GB)"]
+                  f"({100 * (rss[3] / rss[1] - 1):+.1f} %; the reference trains in 6.5 GB); the decoder's layers are "
+                  "recomputed in the backward pass (`checkpoint_decoder`, the default)",
+                  f"- the same 1-epoch run with `MALLOC_MMAP_THRESHOLD_={MMAP_THRESHOLD['MALLOC_MMAP_THRESHOLD_']}` "
+                  f"(glibc returns freed activations at once instead of keeping a fragmented heap): {rss['mmap']:.0f} MiB"]
     lines += ["", "## Notes", "",
               "- *fast − eager*: the largest difference of the predictions (predicted agents' positions, "
               "scales, mode logits) between the fast paths and the plain eager path (`FAST = False` in "
@@ -466,7 +475,8 @@ def main():
                                                     args, peak, devices)
             print(f"{name} [{label}]: {time.perf_counter() - t0:.0f} s", {p: (results[(name, label)][p]["train_scenes_s"],
                   results[(name, label)][p]["latency_ms"]) for p in ("none", "3d")}, flush=True)
-    rss = {} if args.no_rss else {e: peak_rss(e, args.threads) for e in (1, 3)}
+    rss = {} if args.no_rss else {1: peak_rss(1, args.threads), 3: peak_rss(3, args.threads),
+                                  "mmap": peak_rss(1, args.threads, MMAP_THRESHOLD)}
     header["load_after"] = os.getloadavg()
     elapsed = time.perf_counter() - started
     write_markdown(Path(args.out), header, peak, results, rss, args, elapsed, devices)
