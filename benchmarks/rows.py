@@ -23,6 +23,9 @@ class Rows:
         return key in self.rows
 
     def add(self, key: str, values: dict):
+        # rows another process added since (two scripts filling one table) are kept, not overwritten
+        if self.path.is_file():
+            self.rows = {**json.loads(self.path.read_text()), **self.rows}
         self.rows[key] = values
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, suffix=".json")
