@@ -184,6 +184,36 @@ _CHECKPOINT_EVERY = typer.Option(None, "--checkpoint-every", help="optimiser ste
                                  "(also at each epoch's end; default 200)")
 
 
+_NAME = typer.Option(None, help="run folder name under --out (default: from the options)")
+_OUT = typer.Option(Path("runs"), help="where run folders go")
+_SEED = typer.Option(0, help="seed of data sampling, initialisation and shuffling")
+_EPOCHS = typer.Option(None, help="override the backbone's epochs")
+_MAX_STEPS = typer.Option(None, help="override the budget's optimiser-step cap")
+_LR = typer.Option(None, help="override the learning rate")
+_BATCH_SIZE = typer.Option(None, help="override the batch size")
+_POSE_ENCODER = typer.Option(None, help="transformer (default), joint_token or lstm")
+_FUSION = typer.Option(None, help="concat (default) or another registered fusion")
+_JOINTS = typer.Option(None, help="a joint subset name (e.g. arms_legs) or joint names, comma-separated")
+_RESUME = typer.Option(False, help="continue the run in --name from its last checkpoints")
+
+
+def _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides, **kwargs):
+    """What run and train share: the checks, the --nproc launch, compare() and the results table."""
+    from socialpose_core.datasets import parse_options
+    from socialpose_core.engine.run import compare
+
+    _check_pose(pose)
+    if _launched(ctx, nproc):
+        return
+    console = _console()
+    with _process_group() as main:
+        result = compare(plugin, pose=pose, data=data, data_options=parse_options(data_opt), budget=budget, name=name,
+                         root=out, resume=resume, say=console.print, progress=_progress_factory(console),
+                         **kwargs, **overrides)
+        if main:
+            _print_table(console, result)
+
+
 @app.command()
 def run(
     ctx: typer.Context,
@@ -192,37 +222,24 @@ def run(
     data: str = _DATA,
     data_opt: Optional[List[str]] = _DATA_OPT,
     budget: str = _BUDGET,
-    name: Optional[str] = typer.Option(None, help="run folder name under --out (default: from the options)"),
-    out: Path = typer.Option(Path("runs"), help="where run folders go"),
-    seed: int = typer.Option(0, help="seed of data sampling, initialisation and shuffling"),
-    epochs: Optional[int] = typer.Option(None, help="override the backbone's epochs"),
-    max_steps: Optional[int] = typer.Option(None, help="override the budget's optimiser-step cap"),
-    lr: Optional[float] = typer.Option(None, help="override the learning rate"),
-    batch_size: Optional[int] = typer.Option(None, help="override the batch size"),
-    pose_encoder: Optional[str] = typer.Option(None, help="transformer (default), joint_token or lstm"),
-    fusion: Optional[str] = typer.Option(None, help="concat (default) or another registered fusion"),
-    joints: Optional[str] = typer.Option(None, help="a joint subset name (e.g. arms_legs) or joint names, comma-separated"),
-    resume: bool = typer.Option(False, help="continue the run in --name from its last checkpoints"),
+    name: Optional[str] = _NAME,
+    out: Path = _OUT,
+    seed: int = _SEED,
+    epochs: Optional[int] = _EPOCHS,
+    max_steps: Optional[int] = _MAX_STEPS,
+    lr: Optional[float] = _LR,
+    batch_size: Optional[int] = _BATCH_SIZE,
+    pose_encoder: Optional[str] = _POSE_ENCODER,
+    fusion: Optional[str] = _FUSION,
+    joints: Optional[str] = _JOINTS,
+    resume: bool = _RESUME,
     checkpoint_every: Optional[int] = _CHECKPOINT_EVERY,
     nproc: int = _NPROC,
 ):
     """Train a backbone with pose and without, test both on the same scenes and print the gain."""
     with user_errors():
-        from socialpose_core.datasets import parse_options
-        from socialpose_core.engine.run import compare
-
-        _check_pose(pose)
         overrides = _overrides(pose_encoder, fusion, joints, epochs, max_steps, lr, batch_size, seed, checkpoint_every)
-        if _launched(ctx, nproc):
-            return
-        console = _console()
-        with _process_group() as main:
-            result = compare(
-                plugin, pose=pose, data=data, data_options=parse_options(data_opt), budget=budget, name=name,
-                root=out, resume=resume, say=console.print, progress=_progress_factory(console), **overrides,
-            )
-            if main:
-                _print_table(console, result)
+        _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides)
 
 
 @app.command()
@@ -233,17 +250,17 @@ def train(
     data: str = _DATA,
     data_opt: Optional[List[str]] = _DATA_OPT,
     budget: str = _BUDGET,
-    name: Optional[str] = typer.Option(None, help="run folder name under --out"),
-    out: Path = typer.Option(Path("runs"), help="where run folders go"),
-    seed: int = typer.Option(0),
-    epochs: Optional[int] = typer.Option(None),
-    max_steps: Optional[int] = typer.Option(None),
-    lr: Optional[float] = typer.Option(None),
-    batch_size: Optional[int] = typer.Option(None),
-    pose_encoder: Optional[str] = typer.Option(None, help="transformer (default), joint_token or lstm"),
-    fusion: Optional[str] = typer.Option(None),
-    joints: Optional[str] = typer.Option(None),
-    resume: bool = typer.Option(False, help="continue from the last checkpoint"),
+    name: Optional[str] = _NAME,
+    out: Path = _OUT,
+    seed: int = _SEED,
+    epochs: Optional[int] = _EPOCHS,
+    max_steps: Optional[int] = _MAX_STEPS,
+    lr: Optional[float] = _LR,
+    batch_size: Optional[int] = _BATCH_SIZE,
+    pose_encoder: Optional[str] = _POSE_ENCODER,
+    fusion: Optional[str] = _FUSION,
+    joints: Optional[str] = _JOINTS,
+    resume: bool = _RESUME,
     init_from: Optional[Path] = typer.Option(None, help="a trajectory-only checkpoint of the same backbone to start a pose model from"),
     checkpoint_every: Optional[int] = _CHECKPOINT_EVERY,
     nproc: int = _NPROC,
@@ -254,22 +271,9 @@ def train(
     the result equals the single-process run's.
     """
     with user_errors():
-        from socialpose_core.datasets import parse_options
-        from socialpose_core.engine.run import compare
-
-        _check_pose(pose)
         overrides = _overrides(pose_encoder, fusion, joints, epochs, max_steps, lr, batch_size, seed, checkpoint_every)
-        if _launched(ctx, nproc):
-            return
-        console = _console()
-        with _process_group() as main:
-            result = compare(
-                plugin, pose=pose, data=data, data_options=parse_options(data_opt), budget=budget, name=name,
-                root=out, resume=resume, baseline=False, say=console.print, progress=_progress_factory(console),
-                init_from=str(init_from) if init_from else None, **overrides,
-            )
-            if main:
-                _print_table(console, result)
+        _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides,
+                          baseline=False, init_from=str(init_from) if init_from else None)
 
 
 def _load_checkpoint(path):
