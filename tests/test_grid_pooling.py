@@ -144,3 +144,28 @@ def test_trajnetpp_reference_embedding_is_two_layers_1024_to_256():
         GridPooling("social", hidden=4, d_pose=0, out_dim=8, embedding_arch="three_layer")
     with pytest.raises(ValueError, match="kind"):
         GridPooling("occupancy", hidden=4, d_pose=0, out_dim=8)
+
+
+@pytest.mark.parametrize("kind", ["social", "directional", "dir_social"])
+@pytest.mark.parametrize("d_pose", [0, 3])
+def test_sparse_path_equals_the_dense_grid_in_values_and_gradients(kind, d_pose, monkeypatch):
+    torch.manual_seed(2)
+    pool = GridPooling(kind, hidden=5, d_pose=d_pose, out_dim=7, latent=4, n=6, cell_side=0.6)
+    b, n = 3, 9
+    pos = torch.randn(b, n, 2) * 2.0  # some neighbours inside the 3.6 m grid, some outside
+    vel = torch.randn(b, n, 2) * 0.3
+    states = torch.randn(b, n, 5 + d_pose, requires_grad=True)
+    present = torch.rand(b, n) > 0.25
+    present[2] = False  # a scene with nobody present
+    results = []
+    for sparse in (False, True):
+        monkeypatch.setattr(GridPooling, "sparse", sparse)
+        states.grad = None
+        pool.zero_grad()
+        out = pool(states, pos, vel, present)
+        (out * torch.linspace(-1, 1, out.numel()).view_as(out)).sum().backward()
+        state_grad = torch.zeros_like(states) if states.grad is None else states.grad.clone()  # directional, no pose
+        results.append((out.detach(), state_grad, pool.embedding[0].weight.grad.clone()))
+    for dense, sparse in zip(*results):
+        torch.testing.assert_close(sparse, dense, rtol=1e-5, atol=1e-6)
+    assert results[0][2].abs().sum() > 0

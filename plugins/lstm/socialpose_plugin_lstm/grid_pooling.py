@@ -99,12 +99,13 @@ class GridPooling(nn.Module):
             return self.embedding(self.dense_input(states, pos, vel, present))
         return self.embedding[1:](self.embed_sparse(states, pos, vel, present))
 
-    # The grid is sparse: agent i's n·n·C cells hold at most (N - 1)·C non-zeros. The first layer
-    # of the embedding, ``W · flatten(grid) + b``, is therefore computed without building the grid:
-    # every pair (i, j) adds ``Σ_c v_ijc · W[:, c·n·n + cell_ij]`` — an ``embedding_bag`` (sum, with
-    # per-sample weights) over the columns of W. Same sum, (N - 1)·C instead of n·n·C columns
-    # per agent (Trajnet++'s Social-LSTM reference, n 16 → 1024: ~25× fewer FLOPs). The dense path
-    # (``sparse = False``) is the plain eager reference the tests and benchmarks compare against.
+    # The grid is sparse: agent i's n·n·C cells hold C values per neighbour inside its grid, and
+    # most of a crowd's agents are outside it. The first layer of the embedding,
+    # ``W · flatten(grid) + b``, is therefore computed without building the grid: every counted pair
+    # (i, j) adds ``Σ_c v_ijc · W[:, c·n·n + cell_ij]`` — an ``embedding_bag`` (sum, with per-sample
+    # weights, one bag per agent) over the columns of W, on the pairs that count only (both
+    # present, j inside i's grid). The dense path (``sparse = False``) is the plain eager reference
+    # the tests and benchmarks compare against.
     sparse = True
 
     def dense_input(self, states, pos, vel, present):
@@ -119,13 +120,24 @@ class GridPooling(nn.Module):
         first = self.embedding[0]
         b, n_agents = pos.shape[:2]
         index, ok = self.cells(pos, present)  # [B, N, N]
-        values = self.pair_values(states, vel) * ok[..., None]  # [B, N, N, C]
+        scene, i, j = ok.nonzero(as_tuple=True)  # the counted pairs, grouped by agent (row-major)
+        row_i, row_j = scene * n_agents + i, scene * n_agents + j
+        parts = []
+        if self.directional:
+            flat_vel = vel.reshape(b * n_agents, 2)
+            parts.append(flat_vel[row_j] - flat_vel[row_i])  # j's velocity relative to i's
+        if self.encode is not None:
+            source = states if self.reads_hidden else states[..., self.hidden:]
+            parts.append(self.encode(source).reshape(b * n_agents, -1)[row_j])
+        values = torch.cat(parts, dim=-1)  # [pairs, C]
         cells = self.n * self.n
         channel = torch.arange(self.channels, device=pos.device) * cells  # channel-major columns
-        columns = (index[..., None] + channel).reshape(b * n_agents, n_agents * self.channels)
+        columns = (index[scene, i, j][:, None] + channel).reshape(-1)
+        per_agent = torch.bincount(row_i, minlength=b * n_agents) * self.channels
+        offsets = torch.cumsum(per_agent, 0) - per_agent  # an agent with no counted pair: an empty bag, 0
         grid_dim = cells * self.channels
         weight = self._columns(first.weight, grid_dim)  # [C·n·n, out], contiguous
-        out = F.embedding_bag(columns, weight, per_sample_weights=values.reshape(b * n_agents, -1), mode="sum")
+        out = F.embedding_bag(columns, weight, offsets, per_sample_weights=values.reshape(-1), mode="sum")
         out = out.view(b, n_agents, -1) + first.bias
         if self.own_pose:
             out = out + states[..., self.hidden:] @ first.weight[:, grid_dim:].t()
