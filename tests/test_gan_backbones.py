@@ -112,3 +112,16 @@ def test_gan_pooling_widths_double_with_pose():
     assert SocialGAN().config.k == 20 and SocialGAN().config.k_train == 3
     with pytest.raises(ValueError, match="noise_dim"):
         SocialGAN(noise_dim=128)
+
+
+def test_discriminator_scores_the_chosen_agents_as_it_scores_them_among_all():
+    model, config = build("social_gan", "none")
+    batch = make_batch(config, random_scenes(5, seed=6))
+    disc = model.decoder.discriminator
+    future = batch.fut_traj[:, :, None].expand(-1, -1, 2, -1, -1) + 0.1 * torch.randn(batch.B, batch.N, 2, batch.pred_len, 2)
+    chosen = batch.agent_valid & (torch.arange(batch.N) % 2 == 0)
+    with torch.no_grad():
+        every, some = disc(batch, future), disc(batch, future, chosen)
+    assert chosen.any() and (~chosen).any()
+    torch.testing.assert_close(some[chosen], every[chosen])
+    assert torch.equal(some[~chosen], torch.zeros_like(some[~chosen]))

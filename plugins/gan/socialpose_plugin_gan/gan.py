@@ -90,16 +90,24 @@ class TrajectoryDiscriminator(nn.Module):
         self.lstm = nn.LSTM(embedding, hidden, batch_first=True)
         self.classifier = nn.Sequential(nn.Linear(hidden, hidden // 2), nn.ReLU(), nn.Linear(hidden // 2, 1))
 
-    def forward(self, batch, future: torch.Tensor) -> torch.Tensor:
+    def forward(self, batch, future: torch.Tensor, agents: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """``agents`` [B, N] bool: score only these (the rest get logit 0); None: every agent."""
         b, n, k = future.shape[:3]
         last = batch.last_obs[:, :, None, None].expand(-1, -1, k, -1, -1)
         disp = future - torch.cat([last, future[:, :, :, :-1]], dim=3)  # [B, N, K, T_pred, 2]
         prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
         mask = torch.cat([batch.obs_valid, batch.fut_valid & prev_ok], dim=2)[:, :, None].expand(-1, -1, k, -1)
         seq = torch.cat([batch.obs_vel[:, :, None].expand(-1, -1, k, -1, -1), disp], dim=3)
+        seq, mask = seq.reshape(b * n, k, *seq.shape[3:]), mask.reshape(b * n, k, -1)
+        rows = None if agents is None else agents.reshape(-1).nonzero().squeeze(1)  # padding costs nothing
+        if rows is not None:
+            seq, mask = seq[rows], mask[rows]
         x = self.embed(seq * self.scale) * mask[..., None]
-        out, _ = self.lstm(x.reshape(b * n * k, x.shape[3], -1))
-        return self.classifier(out[:, -1]).reshape(b, n, k)
+        out, _ = self.lstm(x.reshape(-1, x.shape[2], x.shape[3]))
+        logits = self.classifier(out[:, -1]).reshape(-1, k)
+        if rows is None:
+            return logits.reshape(b, n, k)
+        return logits.new_zeros(b * n, k).index_copy(0, rows, logits).reshape(b, n, k)
 
 
 class GANDecoder(nn.Module):
@@ -199,11 +207,12 @@ class GAN(Backbone):
         model.train()
         pose = model.encode_pose(batch)
         pred = model.decoder(model.sequence_encoder(batch, pose), batch, pose, k=self.config.k_train, salt=step + 1)
-        weight = (pred.pred_valid & batch.agent_valid & batch.fut_valid.any(-1)).float()[..., None]
+        scored = pred.pred_valid & batch.agent_valid & batch.fut_valid.any(-1)  # [B, N]
+        weight = scored.float()[..., None]
 
         # discriminator: real futures -> 1, generated ones -> 0
-        d_loss = (_bce(disc(batch, batch.fut_traj[:, :, None]), 1.0, weight)
-                  + _bce(disc(batch, pred.traj.detach()), 0.0, weight))
+        d_loss = (_bce(disc(batch, batch.fut_traj[:, :, None], scored), 1.0, weight)
+                  + _bce(disc(batch, pred.traj.detach(), scored), 0.0, weight))
         _check_finite(d_loss, "discriminator", self.name, step)
         d_opt.zero_grad(set_to_none=True)
         d_loss.backward()
@@ -213,7 +222,7 @@ class GAN(Backbone):
 
         # generator: fool the (updated) discriminator, and the best of k_train samples near the truth
         variety = best_of_k_loss(pred, batch)
-        adversarial = _bce(disc(batch, pred.traj), 1.0, weight)
+        adversarial = _bce(disc(batch, pred.traj, scored), 1.0, weight)
         g_loss = variety + self.config.adversarial_weight * adversarial
         _check_finite(g_loss, "generator", self.name, step)
         g_opt.zero_grad(set_to_none=True)
