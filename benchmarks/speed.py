@@ -40,7 +40,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Optional
 
 HERE = Path(__file__).resolve().parent
 
@@ -65,7 +64,7 @@ def variants(name: str, backbone_cls) -> list[tuple[str, dict, int | None]]:
         out.append(("reference: k 3", {"k": 3}, None))
     elif name == "autobots":
         out[0] = ("ours = reference: K 6, hidden 128, tx 384, 16 heads, batch 64", {}, 64)
-        out.append(("checkpoint_decoder false (decoder activations kept, not recomputed)", {"checkpoint_decoder": False}, 64))
+        out.append(("checkpoint_decoder true (decoder recomputed in backward: less memory)", {"checkpoint_decoder": True}, 64))
     return out
 
 
@@ -273,7 +272,7 @@ def interleaved_latency(models: dict, batches: dict, passes: int, device: str = 
     return out
 
 
-def rss_worker(epochs: int):
+def rss_worker(epochs: int, recompute: bool):
     """Train autobots + 3D pose at batch 64 for ``epochs`` epochs; print the peak RSS (MiB) as JSON."""
     import resource
 
@@ -287,21 +286,17 @@ def rss_worker(epochs: int):
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     d = generate_dataset(64, 8, 8, seed=0, config=CrowdConfig(neighbour_radius_m=30.0))
     config = resolve_config(get_manager().backbone("autobots"), pose="3d", budget="paper", data="synthetic",
-                            batch_size=64, epochs=epochs, eval_batch_size=64, checkpoint_every=10 ** 6)
+                            batch_size=64, epochs=epochs, eval_batch_size=64, checkpoint_every=10 ** 6,
+                            backbone_config={"checkpoint_decoder": recompute})
     with tempfile.TemporaryDirectory() as folder:
         train(config, {"train": d.train, "val": d.val, "test": d.test}, folder)
     print(json.dumps({"epochs": epochs, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 
 
-# glibc's fixed mmap threshold: freed activations above it go back to the system at once, instead
-# of staying in a heap that fragments (its default threshold grows with the freed blocks)
-MMAP_THRESHOLD = {"MALLOC_MMAP_THRESHOLD_": "4194304"}
-
-
-def peak_rss(epochs: int, threads: int, env_extra: Optional[dict] = None) -> float:
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), **(env_extra or {})}
-    out = subprocess.run([sys.executable, __file__, "--rss-worker", str(epochs)], env=env, capture_output=True,
-                         text=True, check=True)
+def peak_rss(epochs: int, threads: int, recompute: bool = False) -> float:
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    command = [sys.executable, __file__, "--rss-worker", str(epochs)] + (["--rss-recompute"] if recompute else [])
+    out = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])["peak_rss_mib"]
 
 
@@ -420,10 +415,10 @@ def write_markdown(path: Path, header: dict, peak: float, results: dict, rss: di
     if rss:
         lines += ["", "## Memory: autobots + 3D pose training at batch 64 (engine.trainer.train, own process)", "",
                   f"- peak RSS, 1 epoch: {rss[1]:.0f} MiB; 3 epochs: {rss[3]:.0f} MiB "
-                  f"({100 * (rss[3] / rss[1] - 1):+.1f} %; the reference trains in 6.5 GB); the decoder's layers are "
-                  "recomputed in the backward pass (`checkpoint_decoder`, the default)",
-                  f"- the same 1-epoch run with `MALLOC_MMAP_THRESHOLD_={MMAP_THRESHOLD['MALLOC_MMAP_THRESHOLD_']}` "
-                  f"(glibc returns freed activations at once instead of keeping a fragmented heap): {rss['mmap']:.0f} MiB"]
+                  f"({100 * (rss[3] / rss[1] - 1):+.1f} %; the reference trains in 6.5 GB); the trainer fixes glibc's "
+                  "mmap threshold at 4 MiB (`engine.trainer.release_freed_memory`)",
+                  f"- the same 1-epoch run with `checkpoint_decoder` true (decoder layers recomputed in the backward "
+                  f"pass; its time cost is the row above): {rss['recompute']:.0f} MiB"]
     lines += ["", "## Notes", "",
               "- *fast − eager*: the largest difference of the predictions (predicted agents' positions, "
               "scales, mode logits) between the fast paths and the plain eager path (`FAST = False` in "
@@ -446,9 +441,10 @@ def main():
     parser.add_argument("--no-rss", action="store_true")
     parser.add_argument("--out", default=str(HERE / "speed.md"))
     parser.add_argument("--rss-worker", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--rss-recompute", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.rss_worker:
-        return rss_worker(args.rss_worker)
+        return rss_worker(args.rss_worker, args.rss_recompute)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     import torch
 
@@ -476,7 +472,7 @@ def main():
             print(f"{name} [{label}]: {time.perf_counter() - t0:.0f} s", {p: (results[(name, label)][p]["train_scenes_s"],
                   results[(name, label)][p]["latency_ms"]) for p in ("none", "3d")}, flush=True)
     rss = {} if args.no_rss else {1: peak_rss(1, args.threads), 3: peak_rss(3, args.threads),
-                                  "mmap": peak_rss(1, args.threads, MMAP_THRESHOLD)}
+                                  "recompute": peak_rss(1, args.threads, recompute=True)}
     header["load_after"] = os.getloadavg()
     elapsed = time.perf_counter() - started
     write_markdown(Path(args.out), header, peak, results, rss, args, elapsed, devices)

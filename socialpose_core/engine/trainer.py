@@ -159,6 +159,28 @@ def _generator(*seeds: int) -> torch.Generator:
     return torch.Generator().manual_seed(hash(seeds) & 0x7FFFFFFF)
 
 
+# Freed blocks above this size go back to the system at once. glibc's own threshold grows with
+# the blocks freed, up to 32 MiB, so a training step's activations end up in a heap that
+# fragments: AutoBots at batch 64 peaked at twice the memory, for about 5 % less time per step.
+MMAP_THRESHOLD = 4 << 20
+
+
+def release_freed_memory():
+    """Fix glibc's mmap threshold (once per process; MALLOC_MMAP_THRESHOLD_ set by the user wins)."""
+    import os
+    import sys
+
+    if "MALLOC_MMAP_THRESHOLD_" in os.environ or not sys.platform.startswith("linux"):
+        return
+    os.environ["MALLOC_MMAP_THRESHOLD_"] = str(MMAP_THRESHOLD)  # child processes (--nproc) read it at start
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).mallopt(-3, MMAP_THRESHOLD)  # -3: M_MMAP_THRESHOLD
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
 def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = False, progress=None) -> TrainResult:
     """Train one model on ``scenes`` (train/val splits) and keep its checkpoints in ``out_dir``.
 
@@ -167,6 +189,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
     from socialpose_core.engine.evaluate import per_scene_metrics
 
     dist = distributed.current()
+    release_freed_memory()
     main = dist is None or dist.is_main
     out_dir = Path(out_dir)
     ckdir = out_dir / "checkpoints"

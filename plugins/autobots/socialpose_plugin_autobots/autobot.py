@@ -54,8 +54,9 @@ class AutoBotsConfig:
     adefde_weight: float = 100.0  # the reference's fixed factor on the best mode's ADE + FDE
     min_scale: float = 0.01  # reference min_stdev
     # recompute each decoder layer's activations in the backward pass instead of keeping them: the
-    # decoder runs on B·K·N·T tokens and holds most of training's memory (benchmarks/speed.md)
-    checkpoint_decoder: bool = True
+    # decoder runs on B·K·N·T tokens and holds most of training's memory; about half the peak
+    # memory for about 45 % more time per training step (benchmarks/speed.md)
+    checkpoint_decoder: bool = False
 
 
 # -- attention building blocks ------------------------------------------------------------------
