@@ -64,7 +64,6 @@ def variants(name: str, backbone_cls) -> list[tuple[str, dict, int | None]]:
         out.append(("reference: k 3", {"k": 3}, None))
     elif name == "autobots":
         out[0] = ("ours = reference: K 6, hidden 128, tx 384, 16 heads, batch 64", {}, 64)
-        out.append(("checkpoint_decoder true (decoder recomputed in backward: less memory)", {"checkpoint_decoder": True}, 64))
     return out
 
 
@@ -232,13 +231,13 @@ def fast_equals_eager(model, batches) -> float:
 
 
 def interleaved_training(models: dict, batches: list, steps: int, device: str = "cpu", flops: dict = None,
-                         max_seconds: float = 20.0) -> dict:
+                         max_seconds: float = 20.0, min_timed: int = 1) -> dict:
     """{key: median step seconds}: the models step in turn on the same batches; the first, untimed,
     step of each is counted by the FLOP counter into ``flops`` (FLOPs of the step) when given."""
     times = {k: [] for k in models}
     started = time.perf_counter()
     for i in range(steps + 1):
-        if i > 1 and time.perf_counter() - started > max_seconds:
+        if i > min_timed and time.perf_counter() - started > max_seconds:
             break  # heavy models: fewer timed steps, so the default run stays within 10 minutes
         for key, (config, model, optimizers) in models.items():
             batch = batches[key][i % len(batches[key])]
@@ -274,8 +273,6 @@ def interleaved_latency(models: dict, batches: dict, passes: int, device: str = 
 
 def rss_worker(epochs: int, recompute: bool):
     """Train autobots + 3D pose at batch 64 for ``epochs`` epochs; print the peak RSS (MiB) as JSON."""
-    import resource
-
     import torch
 
     from socialpose_core.datasets.synthetic import CrowdConfig, generate_dataset
@@ -290,7 +287,18 @@ def rss_worker(epochs: int, recompute: bool):
                             backbone_config={"checkpoint_decoder": recompute})
     with tempfile.TemporaryDirectory() as folder:
         train(config, {"train": d.train, "val": d.val, "test": d.test}, folder)
-    print(json.dumps({"epochs": epochs, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+    print(json.dumps({"epochs": epochs, "peak_rss_mib": peak_rss_mib()}))
+
+
+def peak_rss_mib() -> float:
+    """This process's peak resident memory. Not ``getrusage``'s ru_maxrss: Linux carries that across
+    fork and exec, so a worker started from this (large) process reported the parent's size."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def peak_rss(epochs: int, threads: int, recompute: bool = False) -> float:
@@ -318,7 +326,9 @@ def bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_
         test_batches[pose] = [make_batch(config, [s]) for s in test_scenes[: args.latency_scenes]]
     trainable = all(o for _, _, o in models.values())
     step_flops = {}
-    step_s = interleaved_training(models, train_batches, args.steps, flops=step_flops) if trainable else {}
+    # autobots' pose overhead is a target: its medians need every step asked for, however slow
+    min_timed = args.steps if name == "autobots" else 1
+    step_s = interleaved_training(models, train_batches, args.steps, flops=step_flops, min_timed=min_timed) if trainable else {}
     latency = interleaved_latency(models, test_batches, args.passes)
     for pose, (config, model, optimizers) in models.items():
         size = config.batch_size
@@ -418,7 +428,7 @@ def write_markdown(path: Path, header: dict, peak: float, results: dict, rss: di
                   f"({100 * (rss[3] / rss[1] - 1):+.1f} %; the reference trains in 6.5 GB); the trainer fixes glibc's "
                   "mmap threshold at 4 MiB (`engine.trainer.release_freed_memory`)",
                   f"- the same 1-epoch run with `checkpoint_decoder` true (decoder layers recomputed in the backward "
-                  f"pass; its time cost is the row above): {rss['recompute']:.0f} MiB"]
+                  f"pass; about 45 % more time per step, docs/backbones_attention.md): {rss['recompute']:.0f} MiB"]
     lines += ["", "## Notes", "",
               "- *fast − eager*: the largest difference of the predictions (predicted agents' positions, "
               "scales, mode logits) between the fast paths and the plain eager path (`FAST = False` in "
