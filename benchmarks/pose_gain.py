@@ -56,7 +56,8 @@ def write(rows: Rows, budget: str):
         "results kept in benchmarks/results/pose_gain.json).", "",
         f"Machine: {machine()}. Budget `{budget}` for every model, seed {SEED}; the pose models and their "
         "trajectory-only twins share every setting but the pose. ADE/FDE: most likely mode of the primary agent, "
-        "metres; gain = relative change against trajectory only (negative is better). constant_velocity ignores "
+        "metres (the GANs' k modes are equally likely, so theirs is one sample, the first); gain = relative change "
+        "against trajectory only (negative is better). constant_velocity ignores "
         "pose (its rows are a check). Bandai: 3D from the motion capture, 2D from the bvh reader's virtual "
         "camera, placed from each clip's first frame (docs/datasets.md).", "",
         "| data | backbone | test scenes | traj. only ADE/FDE | + 2D ADE/FDE | gain ADE | + 3D ADE/FDE | gain ADE | gain FDE |",
