@@ -55,7 +55,7 @@ class AutoBotsConfig:
     min_scale: float = 0.01  # reference min_stdev
     # recompute each decoder layer's activations in the backward pass instead of keeping them: the
     # decoder runs on B·K·N·T tokens and holds most of training's memory; about half the peak
-    # memory for about 45 % more time per training step (benchmarks/speed.md)
+    # memory for about 45 % more time per training step (docs/backbones_attention.md)
     checkpoint_decoder: bool = False
 
 
