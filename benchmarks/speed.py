@@ -423,10 +423,12 @@ def write_markdown(path: Path, header: dict, peak: float, results: dict, rss: di
                      f"{'—' if ratio is None else f'{ratio:.1f}×'} | ≥ {TARGETS[name]}× | {ref_ms} | "
                      f"{r['latency_ms']:.1f} |")
     if rss:
+        from socialpose_core.engine.trainer import MMAP_THRESHOLD
+
         lines += ["", "## Memory: autobots + 3D pose training at batch 64 (engine.trainer.train, own process)", "",
                   f"- peak RSS, 1 epoch: {rss[1]:.0f} MiB; 3 epochs: {rss[3]:.0f} MiB "
                   f"({100 * (rss[3] / rss[1] - 1):+.1f} %; the reference trains in 6.5 GB); the trainer fixes glibc's "
-                  "mmap threshold at 4 MiB (`engine.trainer.release_freed_memory`)",
+                  f"mmap threshold at {MMAP_THRESHOLD >> 20} MiB (`engine.trainer.release_freed_memory`)",
                   f"- the same 1-epoch run with `checkpoint_decoder` true (decoder layers recomputed in the backward "
                   f"pass; about 45 % more time per step, docs/backbones_attention.md): {rss['recompute']:.0f} MiB"]
     lines += ["", "## Notes", "",

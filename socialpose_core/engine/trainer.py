@@ -161,8 +161,9 @@ def _generator(*seeds: int) -> torch.Generator:
 
 # Freed blocks above this size go back to the system at once. glibc's own threshold grows with
 # the blocks freed, up to 32 MiB, so a training step's activations end up in a heap that
-# fragments: AutoBots at batch 64 peaked at twice the memory, for about 5 % less time per step.
-MMAP_THRESHOLD = 4 << 20
+# fragments: AutoBots at batch 64 peaked at twice the memory. At 4 MiB its peak still grew 7.5 %
+# from one epoch to three, at 1 MiB 1 %; step times at 1 and 4 MiB were level (interleaved).
+MMAP_THRESHOLD = 1 << 20
 
 
 def release_freed_memory():
