@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from rows import SHARED_DATA, Deadline, Rows, fmt, machine  # noqa: E402
+from rows import SHARED_DATA, Rows, fmt, machine  # noqa: E402
 
 SCENES = ["eth", "hotel", "univ", "zara1", "zara2"]
 BACKBONES = ["constant_velocity", "vanilla_lstm", "social_lstm", "directional_lstm", "social_gan",
@@ -110,22 +110,10 @@ def main():
     from socialpose_core.plugins import get_manager
 
     known = get_manager().backbones
-    rows, deadline = Rows(f"eth_ucy-{args.budget}"), Deadline(args.minutes)
     root = Path("runs") / "benchmarks" / f"eth_ucy-{args.budget}"
-    for backbone in BACKBONES:
-        for scene in SCENES:
-            key = f"{backbone}/{scene}"
-            if rows.done(key) or (args.only and backbone not in args.only) or backbone not in known:
-                continue
-            if deadline.passed():
-                print("time box reached; rerun to continue")
-                write(rows, args.budget)
-                return
-            print(f"{key} …", flush=True)
-            rows.add(key, measure(backbone, scene, args.budget, root))
-            write(rows, args.budget)
-    write(rows, args.budget)
-
+    todo = [(f"{backbone}/{scene}", (backbone, scene, args.budget, root)) for backbone in BACKBONES for scene in SCENES
+            if backbone in known and not (args.only and backbone not in args.only)]
+    Rows(f"eth_ucy-{args.budget}").fill(todo, measure, lambda rows: write(rows, args.budget), args.minutes)
 
 if __name__ == "__main__":
     main()

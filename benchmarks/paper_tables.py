@@ -169,8 +169,7 @@ def main(argv=None):
                 print(f"{key}: running at {budget} ...", flush=True)
                 value = run_table(name, data_key, budget, say=lambda s: print("   ", s, flush=True),
                                   backbone=args.backbone, options=opts.get(name))
-                rows = Rows("paper_tables")  # another invocation may have added tables meanwhile: merge
-                rows.add(key, value)
+                rows.add(key, value)  # merges tables another invocation added meanwhile
                 write(rows, args.budget)
     write(rows, args.budget)
 

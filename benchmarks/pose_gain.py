@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from rows import SHARED_DATA, Deadline, Rows, fmt, gain, machine  # noqa: E402
+from rows import SHARED_DATA, Rows, fmt, gain, machine  # noqa: E402
 
 BACKBONES = ["constant_velocity", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
              "social_gan", "directional_gan", "autobots", "trajectory_transformer", "eqmotion", "social_transmotion"]
@@ -91,27 +91,17 @@ def main():
     from socialpose_core.plugins import get_manager
 
     known = get_manager().backbones
-    rows, deadline = Rows(f"pose_gain-{args.budget}"), Deadline(args.minutes)
     root = Path("runs") / "benchmarks" / f"pose_gain-{args.budget}"
+    todo = []
     for label, (data, options) in DATASETS.items():
         if args.data and label not in args.data:
             continue
         if data.startswith("bvh:") and not Path(data[4:]).is_dir():
             print(f"skipping {label}: {data[4:]} is absent")
             continue
-        for backbone in BACKBONES:
-            key = f"{label}/{backbone}"
-            if rows.done(key) or (args.only and backbone not in args.only) or backbone not in known:
-                continue
-            if deadline.passed():
-                print("time box reached; rerun to continue")
-                write(rows, args.budget)
-                return
-            print(f"{key} …", flush=True)
-            rows.add(key, measure(backbone, data, options, args.budget, root / label.split()[0]))
-            write(rows, args.budget)
-    write(rows, args.budget)
-
+        todo += [(f"{label}/{backbone}", (backbone, data, options, args.budget, root / label.split()[0]))
+                 for backbone in BACKBONES if backbone in known and not (args.only and backbone not in args.only)]
+    Rows(f"pose_gain-{args.budget}").fill(todo, measure, lambda rows: write(rows, args.budget), args.minutes)
 
 if __name__ == "__main__":
     main()

@@ -33,6 +33,21 @@ class Rows:
             json.dump(self.rows, f, indent=1, sort_keys=True)
         os.replace(tmp, self.path)
 
+    def fill(self, todo, measure, write, minutes: float):
+        """Measure every ``(key, args)`` of ``todo`` not done yet as ``measure(*args)``, saving the row
+        and rewriting the table (``write(self)``) after each; no new row starts after ``minutes``."""
+        deadline = Deadline(minutes)
+        for key, args in todo:
+            if self.done(key):
+                continue
+            if deadline.passed():
+                print("time box reached; rerun to continue")
+                break
+            print(f"{key} …", flush=True)
+            self.add(key, measure(*args))
+            write(self)
+        write(self)
+
 
 def cpu_name() -> str:
     """The CPU's model name (from /proc/cpuinfo where there is one)."""
