@@ -42,6 +42,9 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from rows import cpu_name  # noqa: E402
 
 # The reference implementations' figures (issue 9: 2 cores, torch 2.13 CPU, OMP_NUM_THREADS=2,
 # real Trajnet++ scenes of ~10 agents; about ±50 % between runs): train scenes/s, batch-1 ms.
@@ -73,15 +76,7 @@ def variants(name: str, backbone_cls) -> list[tuple[str, dict, int | None]]:
 def machine_header(threads: int) -> dict:
     import torch
 
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
+    return {"cpu": cpu_name(), "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
             "threads": threads, "platform": platform.platform(), "load_before": os.getloadavg(),
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
             "date": time.strftime("%Y-%m-%d %H:%M")}
