@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from torch import nn
 
-from socialpose_adapters.fusion import build_fusion
+from socialpose_adapters.fusion import build_fusion, fusion_width
 from socialpose_adapters.widths import compute_widths, needs_projection
 from socialpose_core.features import Prediction
 from socialpose_core.pose_encoder import PoseEncoder
@@ -52,7 +52,7 @@ class SocialPoseModel(nn.Module):
     @property
     def fusion_width(self) -> int:
         """The width the fusion gives: traj + pose (concat) or traj (cross-attention, trajectory only)."""
-        return self.widths.traj + (self.widths.pose if self.fusion_name == "concat" else 0)
+        return fusion_width(self.fusion_name, self.widths.traj, self.widths.pose)
 
     def encode_pose(self, batch, return_attention: bool = False):
         """The pose encoder's Features for every agent of the batch (None without pose)."""

@@ -62,6 +62,11 @@ class AutoBotsConfig:
 # -- attention building blocks ------------------------------------------------------------------
 
 
+def attention_p(dropout: float, attention_dropout: Optional[float]) -> float:
+    """The attention weights' dropout: ``attention_dropout``, or ``dropout`` where it is None."""
+    return dropout if attention_dropout is None else attention_dropout
+
+
 def never_empty(allowed: torch.Tensor) -> torch.Tensor:
     """A query row with no key to read reads all of them (its output is never used), instead of NaN."""
     return allowed | ~allowed.any(dim=-1, keepdim=True)
@@ -145,7 +150,7 @@ class EncoderLayer(nn.Module):
 
     def __init__(self, dim: int, heads: int, ff: int, dropout: float, attention_dropout: Optional[float] = None):
         super().__init__()
-        self.attn = Attention(dim, heads, dropout if attention_dropout is None else attention_dropout)
+        self.attn = Attention(dim, heads, attention_p(dropout, attention_dropout))
         self.ff = nn.Sequential(nn.Linear(dim, ff), nn.ReLU(), Dropout(dropout), nn.Linear(ff, dim))
         self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
         self.drop = Dropout(dropout)
@@ -160,7 +165,7 @@ class DecoderLayer(nn.Module):
 
     def __init__(self, dim: int, heads: int, ff: int, dropout: float, attention_dropout: Optional[float] = None):
         super().__init__()
-        attn_p = dropout if attention_dropout is None else attention_dropout
+        attn_p = attention_p(dropout, attention_dropout)
         self.self_attn = Attention(dim, heads, attn_p)
         self.cross_attn = Attention(dim, heads, attn_p)
         self.ff = nn.Sequential(nn.Linear(dim, ff), nn.ReLU(), Dropout(dropout), nn.Linear(ff, dim))
@@ -299,8 +304,7 @@ class AutoBotJointDecoder(nn.Module):
         self.mode_queries = nn.Parameter(torch.empty(k, d))  # P, reference Appendix C.2
         nn.init.xavier_uniform_(self.mode_queries)
         # value/output biases and a score bias would be shared by all modes and cancel in the softmax
-        self.mode_attention = Attention(d, c.heads, c.dropout if c.attention_dropout is None else c.attention_dropout,
-                                        bias=False)
+        self.mode_attention = Attention(d, c.heads, attention_p(c.dropout, c.attention_dropout), bias=False)
         self.mode_score = nn.Linear(d, 1, bias=False)
 
     def forward(self, features, batch, pose):
@@ -319,7 +323,7 @@ class AutoBotJointDecoder(nn.Module):
         q = self.queries.transpose(0, 1)[None].expand(n_classes, k, t, d)
         rows = self.query_mlp(torch.cat([q, kind[:, None, None].expand(n_classes, k, t, d)], dim=-1))  # [C, K, T, d]
         # inference (or no dropout): the first layer's self-attention runs on the class rows too
-        attn_p = c.dropout if c.attention_dropout is None else c.attention_dropout
+        attn_p = attention_p(c.dropout, c.attention_dropout)
         hoist = FAST and (not self.training or (c.dropout == 0.0 and attn_p == 0.0))
         x = None if hoist else rows[classes].permute(0, 2, 1, 3, 4)  # [B, K, N, T, d]
 
