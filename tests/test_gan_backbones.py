@@ -13,15 +13,6 @@ from socialpose_plugin_gan.pool_hidden import PoolHiddenNet
 GANS = ["social_gan", "directional_gan"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny models run fastest on one thread (and do not fight other jobs for the cores)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _generate(model, batch, k, salt):
     pose = model.encode_pose(batch)
     return model.decoder(model.sequence_encoder(batch, pose), batch, pose, k=k, salt=salt)

@@ -6,16 +6,6 @@ import torch
 from socialpose_plugin_lstm.grid_pooling import GridPooling
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny models run fastest on one thread (and do not fight other jobs for the cores)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-
 def _scene(positions, velocities, present=None):
     pos = torch.tensor([positions], dtype=torch.float32)
     vel = torch.tensor([velocities], dtype=torch.float32)

@@ -13,16 +13,6 @@ from socialpose_plugin_lstm.social import DirectionalLSTM, DirSocialLSTM, GridLS
 GRID_LSTMS = ["social_lstm", "directional_lstm", "dir_social_lstm"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny models run fastest on one thread (and do not fight other jobs for the cores)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-
 def two_walkers(neighbour_start, neighbour_vel=(1.0, -0.2), scene_id="w"):
     """The primary walks +x at 1.2 m/s from the origin; one neighbour from ``neighbour_start``."""
     t = np.arange(TEST_PROTOCOL.seq_len)[:, None] * TEST_PROTOCOL.dt
