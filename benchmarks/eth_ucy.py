@@ -62,7 +62,7 @@ def write(rows: Rows, budget: str):
     lines = [
         "# ETH/UCY leave-one-out, trajectory only", "",
         f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py --budget {budget}` (resumes per row).", "",
-        f"Machine: {machine()}. Budget `{budget}` (optimiser steps and training scenes capped, see docs/design.md), "
+        f"Machine: {machine(rows)}. Budget `{budget}` (optimiser steps and training scenes capped, see docs/design.md), "
         f"seed {SEED}; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over all agents of all test scenes; "
         "models with K > 1 modes report each agent's best of K. Data: ../shared/data/eth-ucy "
         "(as redistributed by the Social-GAN authors).", "",

@@ -2,7 +2,7 @@
 regenerated with ``socialpose experiment`` on the data available here.
 
     OMP_NUM_THREADS=1 python benchmarks/paper_tables.py [--table NAME ...] [--data synthetic|bandai]
-                                                        [--budget tiny] [--set NAME=BUDGET ...] [--minutes 30]
+                      [--budget small] [--backbone vanilla_lstm] [--set NAME=BUDGET ...] [--minutes 150]
 
 Each table is its own experiment, run alone with ``--table NAME`` (repeatable); a table already
 measured at the requested budget (benchmarks/results/paper_tables.json) is kept unless
@@ -36,15 +36,24 @@ DATA = {
 NOT_FOR = {"bandai": {"pixel-space": "the Bandai walks have no camera pixel tracks",
                       "cyclists": "the Bandai walks hold no cyclists"}}
 FIGURES = HERE / "paper_tables"
+# What fits this 2-core CPU at budget small (issue 6: one dataset's tables in at most 3 hours): the
+# analysis tables on the vanilla LSTM, and `main` on the backbones whose training fits; on Bandai's
+# few agents a scene that is every backbone but the Trajectory Transformer.
+BACKBONE = "vanilla_lstm"
+MAIN_BACKBONES = {
+    "synthetic": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm",
+    "bandai": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm,social_gan,"
+              "directional_gan,eqmotion,social_transmotion,autobots",
+}
 MACHINE_NOTE = (
-    "What fitted here: this machine has 2 CPU cores shared with other jobs and no GPU. Measured on it, one "
-    "optimiser step of the full-size models takes about 17 s for AutoBots (64 scenes), 35 s for "
-    "Social-Transmotion, 20 s for the Trajectory Transformer, 5 s for Social-GAN, 3 s for EqMotion and 0.1-0.9 s "
-    "for the LSTMs, so a `tiny` run (250 steps) of AutoBots alone would take over an hour per model. The tables "
-    "below therefore ran at `tiny` with the vanilla LSTM as the analysis backbone (`--backbone vanilla_lstm`; the "
-    "paper's is AutoBots, the experiments' default) and `main` with the constant-velocity baseline, Social-LSTM and the "
-    "vanilla LSTM (`--opt backbones=…`; Directional-LSTM was cut off by the time box). On a faster machine: `python benchmarks/paper_tables.py --budget small` "
-    "(AutoBots, every backbone).")
+    "What fits here: this machine has 2 CPU cores and no GPU. Measured on it (1 thread), one optimiser step of the "
+    "full-size models takes about 17 s for AutoBots on 64 synthetic scenes, 35 s for Social-Transmotion, 20 s for the "
+    "Trajectory Transformer, 5 s for Social-GAN, 3 s for EqMotion and 0.1-0.9 s for the LSTMs, so the 1200 steps of "
+    "`small` would take AutoBots alone about 6 hours per model on the synthetic crowd. The analysis tables therefore "
+    "run on the vanilla LSTM (`--backbone vanilla_lstm`; the paper's is AutoBots, the experiments' default), and "
+    "`main` on the backbones listed in its command. Bandai's clips hold few agents, so there `main` runs every "
+    "backbone but the Trajectory Transformer. With a GPU: `python benchmarks/paper_tables.py --backbone autobots "
+    "--opt main:backbones=` (empty: every registered backbone).")
 ROOT = HERE.parent / "runs" / "paper_tables"
 
 
@@ -84,6 +93,18 @@ def _body(report: str, data_key: str, name: str) -> str:
     return body.strip()
 
 
+def _totals(rows: Rows) -> str:
+    """How long each dataset's tables took, where they share one budget."""
+    out = ""
+    for data_key in DATA:
+        ours = [r for key, r in rows.rows.items() if key.startswith(f"{data_key}/")]
+        budgets = {r["budget"] for r in ours}
+        if len(budgets) == 1:
+            hours = sum(r["seconds"] for r in ours) / 3600
+            out += f" The {data_key} tables at budget {budgets.pop()} took {hours:.1f} h in all."
+    return out
+
+
 def _cached(r: dict) -> str:
     models = r.get("models", {})
     n = sum(1 for m in models.values() if m.get("cached"))
@@ -100,9 +121,10 @@ def write(rows: Rows, budget_default: str):
              "datasets — JTA, Human3.6M, Urban, JRDB, ACTEV — not on ours). Budgets name compute, not quality: "
              "at `tiny` (250 optimiser steps, at most 1500 training scenes) the models are far from converged, so "
              "compare rows within a table, not with the paper's values.", "",
-             f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/paper_tables.py --budget {budget_default}` "
-             "(resumes per table; `--table NAME` reruns one; results kept in benchmarks/results/paper_tables.json).",
-             "", f"Machine: {machine()}.", "", MACHINE_NOTE, ""]
+             f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/paper_tables.py --budget {budget_default} --data DATA` "
+             "with DATA `synthetic` or `bandai` (resumes per table; `--table NAME` reruns one; `--redo` "
+             "measures again; results kept in benchmarks/results/paper_tables.json)." + _totals(rows),
+             "", f"Machine: {machine(rows)}.", "", MACHINE_NOTE, ""]
     missing = []
     for data_key in DATA:
         present = [n for n in EXPERIMENTS if f"{data_key}/{n}" in rows.rows]
@@ -132,15 +154,21 @@ def write(rows: Rows, budget_default: str):
     (HERE / "paper_tables.md").write_text("\n".join(lines))
 
 
+def table_options(name: str, data_key: str, given: dict) -> dict | None:
+    defaults = {"backbones": MAIN_BACKBONES[data_key]} if name == "main" else {}
+    return {**defaults, **given.get(name, {})} or None
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--table", action="append", help="a table (experiment name); repeatable; default all")
     parser.add_argument("--data", action="append", choices=sorted(DATA), help="default: synthetic")
-    parser.add_argument("--budget", default="tiny")
+    parser.add_argument("--budget", default="small")
     parser.add_argument("--set", action="append", default=[], help="NAME=BUDGET: one table's own budget")
-    parser.add_argument("--backbone", default=None, help="the analysis tables' model (default autobots)")
-    parser.add_argument("--opt", action="append", default=[], help="NAME:key=value: an experiment option")
-    parser.add_argument("--minutes", type=float, default=30.0, help="start no new table after this long")
+    parser.add_argument("--backbone", default=BACKBONE, help=f"the analysis tables' model (default {BACKBONE})")
+    parser.add_argument("--opt", action="append", default=[],
+                        help="NAME:key=value: an experiment option (main:backbones defaults to MAIN_BACKBONES)")
+    parser.add_argument("--minutes", type=float, default=150.0, help="start no new table after this long")
     parser.add_argument("--redo", action="store_true", help="run tables already measured at their budget again")
     parser.add_argument("--write-only", action="store_true", help="only rewrite paper_tables.md from the results")
     args = parser.parse_args(argv)
@@ -158,8 +186,7 @@ def main(argv=None):
                 if name in NOT_FOR.get(data_key, {}):
                     continue
                 key, budget = f"{data_key}/{name}", own.get(name, args.budget)
-                same = rows.done(key) and rows.rows[key]["budget"] == budget and (
-                    args.backbone is None or rows.rows[key].get("backbone") == args.backbone)
+                same = rows.done(key) and rows.rows[key]["budget"] == budget and rows.rows[key].get("backbone") == args.backbone
                 if same and not args.redo:
                     print(f"{key}: kept ({budget})")
                     continue
@@ -168,7 +195,7 @@ def main(argv=None):
                     continue
                 print(f"{key}: running at {budget} ...", flush=True)
                 value = run_table(name, data_key, budget, say=lambda s: print("   ", s, flush=True),
-                                  backbone=args.backbone, options=opts.get(name))
+                                  backbone=args.backbone, options=table_options(name, data_key, opts))
                 rows.add(key, value)  # merges tables another invocation added meanwhile
                 write(rows, args.budget)
     write(rows, args.budget)

@@ -54,7 +54,7 @@ def write(rows: Rows, budget: str):
         "# Pose gain: each backbone without pose, with 2D and with 3D pose", "",
         f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/pose_gain.py --budget {budget}` (resumes per row; "
         "results kept in benchmarks/results/pose_gain.json).", "",
-        f"Machine: {machine()}. Budget `{budget}` for every model, seed {SEED}; the pose models and their "
+        f"Machine: {machine(rows)}. Budget `{budget}` for every model, seed {SEED}; the pose models and their "
         "trajectory-only twins share every setting but the pose. ADE/FDE: most likely mode of the primary agent, "
         "metres (the GANs' k modes are equally likely, so theirs is one sample, the first); gain = relative change "
         "against trajectory only (negative is better). constant_velocity ignores "

@@ -26,7 +26,7 @@ class Rows:
         # rows another process added since (two scripts filling one table) are kept, not overwritten
         if self.path.is_file():
             self.rows = {**json.loads(self.path.read_text()), **self.rows}
-        self.rows[key] = values
+        self.rows[key] = {"threads": _torch_threads(), **values}
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, suffix=".json")
         with os.fdopen(fd, "w") as f:
@@ -60,11 +60,23 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def machine() -> str:
+def _torch_threads() -> int:
     import torch
 
-    cpu = cpu_name()
-    return (f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}, torch threads {torch.get_num_threads()}, "
+    return torch.get_num_threads()
+
+
+def machine(rows: "Rows | None" = None) -> str:
+    """The machine, with the torch thread count the rows were measured at (each row records its own;
+    without rows, this process's)."""
+    import torch
+
+    if rows is None:
+        threads = str(_torch_threads())
+    else:
+        counts = sorted({r.get("threads") for r in rows.rows.values()}, key=str)
+        threads = " or ".join("unrecorded" if c is None else str(c) for c in counts) + " (per row)" * (len(counts) > 1)
+    return (f"{cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, torch threads {threads}, "
             f"Python {platform.python_version()}")
 
 
