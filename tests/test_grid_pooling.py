@@ -159,3 +159,41 @@ def test_sparse_path_equals_the_dense_grid_in_values_and_gradients(kind, d_pose,
     for dense, sparse in zip(*results):
         torch.testing.assert_close(sparse, dense, rtol=1e-5, atol=1e-6)
     assert results[0][2].abs().sum() > 0
+
+
+def test_sparse_recurrence_shares_one_table_and_matches_dense_across_optimiser_steps(monkeypatch):
+    """The steps of a recurrence share one transposed copy of the weight until the optimiser moves
+    it; gradients through the shared copy (several steps, two backward passes, two updates) are the
+    dense path's."""
+    torch.manual_seed(3)
+    b, n, steps = 2, 7, 3
+    pos = [torch.randn(b, n, 2) * 1.5 for _ in range(steps)]
+    vel = [torch.randn(b, n, 2) * 0.3 for _ in range(steps)]
+    states0 = torch.randn(b, n, 5 + 3)
+    present = torch.rand(b, n) > 0.2
+    runs = {}
+    for sparse in (False, True):
+        monkeypatch.setattr(GridPooling, "sparse", sparse)
+        torch.manual_seed(4)
+        pool = GridPooling("social", hidden=5, d_pose=3, out_dim=8, latent=4, n=6, cell_side=0.6)
+        opt = torch.optim.SGD(pool.parameters(), lr=0.1)
+        grads, tables = [], []
+        for update in range(2):
+            for _ in range(2):  # two forward/backward passes before the update: the gradients add up
+                states = states0
+                for t in range(steps):
+                    out = pool(states, pos[t], vel[t], present)
+                    states = torch.cat([out[..., :5].tanh(), states0[..., 5:]], dim=-1)
+                    if sparse:
+                        tables.append(pool._columns(pool.embedding[0].weight, 6 * 6 * pool.channels))
+                (out ** 2).sum().backward()
+            grads.append(pool.embedding[0].weight.grad.clone())
+            opt.step()
+            opt.zero_grad()
+        runs[sparse] = grads
+        if sparse:
+            per_update = 2 * steps
+            assert all(t is tables[0] for t in tables[:per_update])
+            assert tables[per_update] is not tables[0]  # the update moved the weight: a new copy
+    for dense, sparse in zip(runs[False], runs[True]):
+        torch.testing.assert_close(sparse, dense, rtol=1e-5, atol=1e-6)

@@ -146,16 +146,18 @@ class GridPooling(nn.Module):
     def _columns(self, weight: torch.Tensor, grid_dim: int) -> torch.Tensor:
         """The grid columns of the first layer's weight as a contiguous [C·n·n, out] table.
 
-        ``embedding_bag`` is fast only on a contiguous table. With gradients it is a fresh copy each
-        call (part of the graph); without (inference, validation) the copy is kept until the weight
-        changes (its version counter moves on every optimiser step or load).
+        ``embedding_bag`` is fast only on a contiguous table, so the transposed copy is made once and
+        kept until the weight changes (its version counter moves on every optimiser step or load).
+        With gradients the copy is part of the graph: a recurrence's steps then share one copy and
+        its backward (a transposed copy of the whole gradient) runs once per forward, not once per
+        step. That is safe because the copy's backward saves no tensor: a second backward through it
+        is as correct as the first.
         """
-        if torch.is_grad_enabled() and weight.requires_grad:
-            return weight[:, :grid_dim].t().contiguous()
-        key = (weight.data_ptr(), weight._version, grid_dim, weight.device, weight.dtype)
+        grad = torch.is_grad_enabled() and weight.requires_grad
+        key = (weight.data_ptr(), weight._version, grid_dim, weight.device, weight.dtype, grad)
         cached = self.__dict__.get("_table")
         if cached is None or cached[0] != key:
-            with torch.no_grad():
+            with torch.set_grad_enabled(grad):
                 cached = (key, weight[:, :grid_dim].t().contiguous())
             self.__dict__["_table"] = cached
         return cached[1]
