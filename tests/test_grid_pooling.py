@@ -185,7 +185,7 @@ def test_sparse_recurrence_shares_one_table_and_matches_dense_across_optimiser_s
                     out = pool(states, pos[t], vel[t], present)
                     states = torch.cat([out[..., :5].tanh(), states0[..., 5:]], dim=-1)
                     if sparse:
-                        tables.append(pool._columns(pool.embedding[0].weight, 6 * 6 * pool.channels))
+                        tables.append(pool._weights(pool.embedding[0].weight, 6 * 6 * pool.channels)[0])
                 (out ** 2).sum().backward()
             grads.append(pool.embedding[0].weight.grad.clone())
             opt.step()

@@ -136,28 +136,29 @@ class GridPooling(nn.Module):
         per_agent = torch.bincount(row_i, minlength=b * n_agents) * self.channels
         offsets = torch.cumsum(per_agent, 0) - per_agent  # an agent with no counted pair: an empty bag, 0
         grid_dim = cells * self.channels
-        weight = self._columns(first.weight, grid_dim)  # [C·n·n, out], contiguous
-        out = F.embedding_bag(columns, weight, offsets, per_sample_weights=values.reshape(-1), mode="sum")
+        table, own = self._weights(first.weight, grid_dim)
+        out = F.embedding_bag(columns, table, offsets, per_sample_weights=values.reshape(-1), mode="sum")
         out = out.view(b, n_agents, -1) + first.bias
         if self.own_pose:
-            out = out + states[..., self.hidden:] @ first.weight[:, grid_dim:].t()
+            out = out + states[..., self.hidden:] @ own
         return out
 
-    def _columns(self, weight: torch.Tensor, grid_dim: int) -> torch.Tensor:
-        """The grid columns of the first layer's weight as a contiguous [C·n·n, out] table.
+    def _weights(self, weight: torch.Tensor, grid_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first layer's weight as (its grid columns as a contiguous [C·n·n, out] table, its
+        own-pose columns transposed [d_pose, out]).
 
         ``embedding_bag`` is fast only on a contiguous table, so the transposed copy is made once and
         kept until the weight changes (its version counter moves on every optimiser step or load).
-        With gradients the copy is part of the graph: a recurrence's steps then share one copy and
-        its backward (a transposed copy of the whole gradient) runs once per forward, not once per
-        step. That is safe because the copy's backward saves no tensor: a second backward through it
-        is as correct as the first.
+        With gradients both are part of the graph: a recurrence's steps then share them, and their
+        backward (a transposed copy, a zero-padded slice, each the whole weight's size) runs once
+        per forward, not once per step. That is safe because these backward functions save no
+        tensor: a second backward through them is as correct as the first.
         """
         grad = torch.is_grad_enabled() and weight.requires_grad
         key = (weight.data_ptr(), weight._version, grid_dim, weight.device, weight.dtype, grad)
-        cached = self.__dict__.get("_table")
+        cached = self.__dict__.get("_weights_cache")
         if cached is None or cached[0] != key:
             with torch.set_grad_enabled(grad):
-                cached = (key, weight[:, :grid_dim].t().contiguous())
-            self.__dict__["_table"] = cached
+                cached = (key, (weight[:, :grid_dim].t().contiguous(), weight[:, grid_dim:].t()))
+            self.__dict__["_weights_cache"] = cached
         return cached[1]
