@@ -116,3 +116,24 @@ def test_discriminator_scores_the_chosen_agents_as_it_scores_them_among_all():
     assert chosen.any() and (~chosen).any()
     torch.testing.assert_close(some[chosen], every[chosen])
     assert torch.equal(some[~chosen], torch.zeros_like(some[~chosen]))
+
+
+def test_discriminator_reads_each_sample_as_one_sequence_observed_then_future():
+    """The shared observed prefix is only a saving: each logit is the LSTM over the sample's
+    observed and future displacements read as one sequence."""
+    model, config = build("directional_gan", "none")
+    batch = make_batch(config, random_scenes(3, seed=7))
+    disc = model.decoder.discriminator
+    k = 3
+    future = batch.fut_traj[:, :, None].expand(-1, -1, k, -1, -1) + 0.2 * torch.randn(batch.B, batch.N, k, batch.pred_len, 2)
+    with torch.no_grad():
+        logits = disc(batch, future)
+        prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
+        mask = torch.cat([batch.obs_valid, batch.fut_valid & prev_ok], dim=2)
+        for s in range(k):
+            steps = torch.cat([batch.last_obs[:, :, None], future[:, :, s]], dim=2)
+            seq = torch.cat([batch.obs_vel, steps[:, :, 1:] - steps[:, :, :-1]], dim=2)
+            x = disc.embed(seq * disc.scale) * mask[..., None]
+            out, _ = disc.lstm(x.reshape(batch.B * batch.N, *x.shape[2:]))
+            expected = disc.classifier(out[:, -1]).reshape(batch.B, batch.N)
+            torch.testing.assert_close(logits[:, :, s], expected, rtol=1e-5, atol=1e-6)

@@ -81,7 +81,11 @@ def agent_noise(batch, shape: tuple, salt: int) -> torch.Tensor:
 
 
 class TrajectoryDiscriminator(nn.Module):
-    """Observed + future displacements of each agent -> one logit per agent and sample [B, N, K]."""
+    """Observed + future displacements of each agent -> one logit per agent and sample [B, N, K].
+
+    The LSTM reads the observed displacements once per agent and continues from that state over
+    each sample's future, so scoring K samples (or the truth and the samples at once) costs one
+    observed prefix, not K."""
 
     def __init__(self, embedding: int, hidden: int, scale: float = 4.0):
         super().__init__()
@@ -90,20 +94,25 @@ class TrajectoryDiscriminator(nn.Module):
         self.lstm = nn.LSTM(embedding, hidden, batch_first=True)
         self.classifier = nn.Sequential(nn.Linear(hidden, hidden // 2), nn.ReLU(), nn.Linear(hidden // 2, 1))
 
+    def _embed(self, seq, mask):
+        return self.embed(seq * self.scale) * mask[..., None]
+
     def forward(self, batch, future: torch.Tensor, agents: Optional[torch.Tensor] = None) -> torch.Tensor:
         """``agents`` [B, N] bool: score only these (the rest get logit 0); None: every agent."""
         b, n, k = future.shape[:3]
         last = batch.last_obs[:, :, None, None].expand(-1, -1, k, -1, -1)
         disp = future - torch.cat([last, future[:, :, :, :-1]], dim=3)  # [B, N, K, T_pred, 2]
         prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
-        mask = torch.cat([batch.obs_valid, batch.fut_valid & prev_ok], dim=2)[:, :, None].expand(-1, -1, k, -1)
-        seq = torch.cat([batch.obs_vel[:, :, None].expand(-1, -1, k, -1, -1), disp], dim=3)
-        seq, mask = seq.reshape(b * n, k, *seq.shape[3:]), mask.reshape(b * n, k, -1)
+        fut_mask = (batch.fut_valid & prev_ok)[:, :, None].expand(-1, -1, k, -1)
+        obs, obs_mask = batch.obs_vel.reshape(b * n, -1, 2), batch.obs_valid.reshape(b * n, -1)
+        disp, fut_mask = disp.reshape(b * n, k, -1, 2), fut_mask.reshape(b * n, k, -1)
         rows = None if agents is None else agents.reshape(-1).nonzero().squeeze(1)  # padding costs nothing
         if rows is not None:
-            seq, mask = seq[rows], mask[rows]
-        x = self.embed(seq * self.scale) * mask[..., None]
-        out, _ = self.lstm(x.reshape(-1, x.shape[2], x.shape[3]))
+            obs, obs_mask, disp, fut_mask = obs[rows], obs_mask[rows], disp[rows], fut_mask[rows]
+        _, (h, c) = self.lstm(self._embed(obs, obs_mask))  # [1, R, H] each
+        h, c = (s[:, :, None].expand(-1, -1, k, -1).reshape(1, -1, s.shape[-1]).contiguous() for s in (h, c))
+        x = self._embed(disp, fut_mask)
+        out, _ = self.lstm(x.reshape(-1, x.shape[2], x.shape[3]), (h, c))
         logits = self.classifier(out[:, -1]).reshape(-1, k)
         if rows is None:
             return logits.reshape(b, n, k)
@@ -210,9 +219,9 @@ class GAN(Backbone):
         scored = pred.pred_valid & batch.agent_valid & batch.fut_valid.any(-1)  # [B, N]
         weight = scored.float()[..., None]
 
-        # discriminator: real futures -> 1, generated ones -> 0
-        d_loss = (_bce(disc(batch, batch.fut_traj[:, :, None], scored), 1.0, weight)
-                  + _bce(disc(batch, pred.traj.detach(), scored), 0.0, weight))
+        # discriminator: real futures -> 1, generated ones -> 0 (scored in one call: one observed prefix)
+        logits = disc(batch, torch.cat([batch.fut_traj[:, :, None], pred.traj.detach()], dim=2), scored)
+        d_loss = _bce(logits[..., :1], 1.0, weight) + _bce(logits[..., 1:], 0.0, weight)
         _check_finite(d_loss, "discriminator", self.name, step)
         d_opt.zero_grad(set_to_none=True)
         d_loss.backward()
