@@ -1,6 +1,8 @@
 """benchmarks/eth_ucy.md: the ETH/UCY leave-one-out protocol, trajectory only, beside published figures.
 
-    OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py [--budget small] [--minutes 40] [--only NAME]
+    OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py [--budget small] [--minutes 40] [--only NAME] [--scene NAME]
+
+``--only`` and ``--scene`` (each repeatable) pick rows, so two processes can fill one table.
 
 Observe 8, predict 12 at 2.5 fps; ADE/FDE averaged over all agents of the test scenes (as published);
 multimodal models report the best of their K modes per agent (Social-GAN: best of 20). Resumes per
@@ -103,7 +105,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget", default="small")
     parser.add_argument("--minutes", type=float, default=40.0)
-    parser.add_argument("--only", action="append")
+    parser.add_argument("--only", action="append", help="a backbone; repeatable")
+    parser.add_argument("--scene", action="append", choices=SCENES, help="a left-out scene; repeatable")
     args = parser.parse_args()
     if not (SHARED_DATA / "eth-ucy").is_dir():
         sys.exit(f"{SHARED_DATA / 'eth-ucy'} is absent")
@@ -112,7 +115,8 @@ def main():
     known = get_manager().backbones
     root = Path("runs") / "benchmarks" / f"eth_ucy-{args.budget}"
     todo = [(f"{backbone}/{scene}", (backbone, scene, args.budget, root)) for backbone in BACKBONES for scene in SCENES
-            if backbone in known and not (args.only and backbone not in args.only)]
+            if backbone in known and not (args.only and backbone not in args.only)
+            and not (args.scene and scene not in args.scene)]
     Rows(f"eth_ucy-{args.budget}").fill(todo, measure, lambda rows: write(rows, args.budget), args.minutes)
 
 if __name__ == "__main__":
