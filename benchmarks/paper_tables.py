@@ -41,7 +41,7 @@ FIGURES = HERE / "paper_tables"
 # few agents a scene that is every backbone but the Trajectory Transformer.
 BACKBONE = "vanilla_lstm"
 MAIN_BACKBONES = {
-    "synthetic": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm",
+    "synthetic": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm",
     "bandai": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm,social_gan,"
               "directional_gan,eqmotion,social_transmotion,autobots",
 }
@@ -87,7 +87,7 @@ def run_table(name: str, data_key: str, budget: str, say, backbone=None, options
 def _body(report: str, data_key: str, name: str) -> str:
     """The report's sections, one heading level down, figure links pointing at benchmarks/paper_tables/."""
     lines = report.splitlines()
-    body = "\n".join(lines[1:])  # drop the report's title
+    body = "\n".join(lines[1:]).replace(str(SHARED_DATA), "../shared/data")  # drop the title; no local paths
     body = re.sub(r"^## ", "#### ", body, flags=re.M)
     body = re.sub(r"\]\(([^)/]+\.png)\)", rf"](paper_tables/{data_key}/{name}/\1)", body)
     return body.strip()

@@ -1,6 +1,6 @@
 """Training throughput, batch-1 latency, pose overhead, FLOPs and memory of every backbone → benchmarks/speed.md.
 
-    python benchmarks/speed.py [--threads 1] [--steps 3] [--latency-scenes 20] [--backbones a,b] [--data synthetic]
+    python benchmarks/speed.py [--threads 2] [--steps 3] [--latency-scenes 20] [--backbones a,b] [--data synthetic]
 
 One command regenerates the whole file (under 10 minutes at the default size on a 2-core CPU).
 What it measures, per registered backbone, in our configuration and — where the issue names one —
@@ -439,7 +439,9 @@ def write_markdown(path: Path, header: dict, peak: float, results: dict, rss: di
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--threads", type=int, default=int(os.environ.get("OMP_NUM_THREADS", "1")))
+    # the references were measured with OMP_NUM_THREADS=2 on 2 cores: the same by default
+    parser.add_argument("--threads", type=int,
+                        default=int(os.environ.get("OMP_NUM_THREADS", min(2, os.cpu_count() or 1))))
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--passes", type=int, default=5)
     parser.add_argument("--latency-scenes", type=int, default=12)
