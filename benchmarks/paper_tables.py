@@ -93,6 +93,15 @@ def _body(report: str, data_key: str, name: str) -> str:
     return body.strip()
 
 
+def _budget_text(name: str) -> str:
+    from socialpose_core.engine.budgets import get_budget
+
+    b = get_budget(name)
+    if b.max_steps is None:
+        return "the backbones' own epochs on every scene"
+    return f"{b.max_steps} optimiser steps, at most {b.max_train} training scenes"
+
+
 def _totals(rows: Rows) -> str:
     """How long each dataset's tables took, where they share one budget."""
     out = ""
@@ -119,8 +128,8 @@ def write(rows: Rows, budget_default: str):
              "`socialpose experiment NAME` run. Each section gives the command that regenerates it, the budget it "
              "ran at, our table, and the paper's table beside it for its layout (the paper's numbers are on its "
              "datasets — JTA, Human3.6M, Urban, JRDB, ACTEV — not on ours). Budgets name compute, not quality: "
-             "at `tiny` (250 optimiser steps, at most 1500 training scenes) the models are far from converged, so "
-             "compare rows within a table, not with the paper's values.", "",
+             f"at `{budget_default}` ({_budget_text(budget_default)}) the models are not trained to the paper's "
+             "schedule, so compare rows within a table, not with the paper's values.", "",
              f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/paper_tables.py --budget {budget_default} --data DATA` "
              "with DATA `synthetic` or `bandai` (resumes per table; `--table NAME` reruns one; `--redo` "
              "measures again; results kept in benchmarks/results/paper_tables.json)." + _totals(rows),
