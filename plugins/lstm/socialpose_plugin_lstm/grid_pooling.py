@@ -155,7 +155,7 @@ class GridPooling(nn.Module):
         tensor: a second backward through them is as correct as the first.
         """
         grad = torch.is_grad_enabled() and weight.requires_grad
-        key = (weight.data_ptr(), weight._version, grid_dim, weight.device, weight.dtype, grad)
+        key = (weight.data_ptr(), weight._version, weight.shape, grid_dim, weight.device, weight.dtype, grad)
         cached = self.__dict__.get("_weights_cache")
         if cached is None or cached[0] != key:
             with torch.set_grad_enabled(grad):
