@@ -18,15 +18,18 @@ class Rows:
     def __init__(self, name: str):
         self.path = HERE / "results" / f"{name}.json"
         self.rows: dict[str, dict] = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        self._added: set[str] = set()
 
     def done(self, key: str) -> bool:
         return key in self.rows
 
     def add(self, key: str, values: dict):
-        # rows another process added since (two scripts filling one table) are kept, not overwritten
-        if self.path.is_file():
-            self.rows = {**json.loads(self.path.read_text()), **self.rows}
+        # the file wins for every row but those this process added: rows another process added or
+        # remeasured since this one read the file (two scripts filling one table) are kept
         self.rows[key] = {"threads": _torch_threads(), **values}
+        self._added.add(key)
+        if self.path.is_file():
+            self.rows = {**json.loads(self.path.read_text()), **{k: self.rows[k] for k in self._added}}
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, suffix=".json")
         with os.fdopen(fd, "w") as f:

@@ -27,6 +27,14 @@ def test_rows_from_two_writers_are_merged_and_record_their_threads(results_here)
     assert f"torch threads {torch.get_num_threads()}," in rows.machine(again)
 
 
+def test_a_stale_reader_does_not_overwrite_a_row_remeasured_since_it_read_the_file(results_here):
+    rows.Rows("t").add("a", {"budget": "tiny"})
+    stale = rows.Rows("t")  # reads a at tiny
+    rows.Rows("t").add("a", {"budget": "small"})  # another process remeasures a
+    stale.add("b", {"budget": "small"})
+    assert rows.Rows("t").rows["a"]["budget"] == "small" and stale.rows["a"]["budget"] == "small"
+
+
 def test_machine_says_when_rows_were_measured_at_different_thread_counts(results_here):
     table = rows.Rows("t")
     table.add("a", {"threads": 2})
