@@ -197,3 +197,15 @@ def test_sparse_recurrence_shares_one_table_and_matches_dense_across_optimiser_s
             assert tables[per_update] is not tables[0]  # the update moved the weight: a new copy
     for dense, sparse in zip(runs[False], runs[True]):
         torch.testing.assert_close(sparse, dense, rtol=1e-5, atol=1e-6)
+
+
+def test_a_pooling_that_has_trained_can_be_deep_copied():
+    import copy
+
+    pool = GridPooling("social", hidden=5, d_pose=3, out_dim=8, latent=4, n=6, cell_side=0.6)
+    states = torch.randn(2, 4, 8)
+    pos, vel, present = torch.randn(2, 4, 2), torch.randn(2, 4, 2), torch.ones(2, 4, dtype=torch.bool)
+    pool(states, pos, vel, present).sum()  # caches a graph-attached table
+    twin = copy.deepcopy(pool)
+    with torch.no_grad():
+        torch.testing.assert_close(twin(states, pos, vel, present), pool(states, pos, vel, present))

@@ -143,6 +143,12 @@ class GridPooling(nn.Module):
             out = out + states[..., self.hidden:] @ own
         return out
 
+    def __getstate__(self):
+        # the cached table may be part of an autograd graph, which copy.deepcopy refuses
+        state = self.__dict__.copy()
+        state.pop("_weights_cache", None)
+        return state
+
     def _weights(self, weight: torch.Tensor, grid_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The first layer's weight as (its grid columns as a contiguous [C·n·n, out] table, its
         own-pose columns transposed [d_pose, out]).
