@@ -119,5 +119,6 @@ def main():
             and not (args.scene and scene not in args.scene)]
     Rows(f"eth_ucy-{args.budget}").fill(todo, measure, lambda rows: write(rows, args.budget), args.minutes)
 
+
 if __name__ == "__main__":
     main()

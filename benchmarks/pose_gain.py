@@ -103,5 +103,6 @@ def main():
                  for backbone in BACKBONES if backbone in known and not (args.only and backbone not in args.only)]
     Rows(f"pose_gain-{args.budget}").fill(todo, measure, lambda rows: write(rows, args.budget), args.minutes)
 
+
 if __name__ == "__main__":
     main()
