@@ -1,17 +1,36 @@
 """Resumable benchmark tables: each row's result is kept in a JSON file next to the Markdown it
-regenerates, so a long table fills across sessions and a killed script loses at most one row."""
+regenerates, so a long table fills across sessions and a killed script loses at most one row.
+
+Every row records where it was measured (``Rows.add``, the one place): the HEAD commit, the code
+files that differed from it (``dirty``), the machine and the torch thread count. Reports say which
+commit(s) and machine(s) their rows come from (``provenance``) and show stale rows apart from the
+current ones (``report``). From the command line:
+
+    python benchmarks/rows.py stale TABLE [--match GLOB ...] [--exclude GLOB ...] --reason TEXT
+    python benchmarks/rows.py backfill TABLE   # rows without a commit: the commit that stored them
+
+TABLE is a file name in benchmarks/results/ without ``.json``; GLOB matches row keys (fnmatch).
+"""
 
 from __future__ import annotations
 
+import argparse
+import fnmatch
 import json
 import os
 import platform
+import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
 SHARED_DATA = HERE.parents[1] / "shared" / "data"
+# the files a measurement depends on: a change there since HEAD makes a row's commit inexact
+CODE = (":(top)socialpose_core", ":(top)plugins", ":(top)adapters", ":(top,glob)benchmarks/*.py")
+# what Rows.add records besides the measured values (ignored when a row's history is compared)
+PROVENANCE = ("commit", "dirty", "machine", "threads", "stale", "commit_from")
 
 
 class Rows:
@@ -24,10 +43,13 @@ class Rows:
         return key in self.rows
 
     def add(self, key: str, values: dict):
+        self.rows[key] = {**measured_on(), **values}
+        self._save(key)
+
+    def _save(self, *keys: str):
         # the file wins for every row but those this process added: rows another process added or
         # remeasured since this one read the file (two scripts filling one table) are kept
-        self.rows[key] = {"threads": _torch_threads(), **values}
-        self._added.add(key)
+        self._added.update(keys)
         if self.path.is_file():
             self.rows = {**json.loads(self.path.read_text()), **{k: self.rows[k] for k in self._added}}
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -35,6 +57,49 @@ class Rows:
         with os.fdopen(fd, "w") as f:
             json.dump(self.rows, f, indent=1, sort_keys=True)
         os.replace(tmp, self.path)
+
+    def current(self) -> dict[str, dict]:
+        return {k: r for k, r in self.rows.items() if "stale" not in r}
+
+    def stale(self) -> dict[str, dict]:
+        return {k: r for k, r in self.rows.items() if "stale" in r}
+
+    def mark_stale(self, reason: str, match=("*",), exclude=()) -> list[str]:
+        """Mark the rows whose key matches a ``match`` glob and no ``exclude`` glob stale (a row marked
+        already keeps its earlier reasons); returns the keys marked."""
+        keys = [k for k in self.rows if any(fnmatch.fnmatchcase(k, m) for m in match)
+                and not any(fnmatch.fnmatchcase(k, e) for e in exclude)]
+        marked = []
+        for key in keys:
+            row = self.rows[key]
+            old = row.get("stale", {}).get("reason", "")
+            if reason in old.split("; "):
+                continue
+            row["stale"] = {"reason": f"{old}; {reason}" if old else reason,
+                            "measured_at": row.get("commit", "unrecorded"), "marked_at": head()}
+            marked.append(key)
+        if marked:
+            self._save(*marked)
+        return marked
+
+    def backfill(self) -> list[str]:
+        """Give each row without a commit the first commit whose version of this file holds the row
+        with its present values (threads and provenance aside), else "unrecorded"."""
+        missing = [k for k, r in self.rows.items() if "commit" not in r]
+        history = git("log", "--reverse", "--follow", "--name-only", "--format=%H", "--",
+                      str(self.path.relative_to(REPO))) or ""
+        versions = []  # (commit, that commit's rows)
+        lines = [line for line in history.splitlines() if line.strip()]
+        for sha, path in zip(lines[::2], lines[1::2]):
+            text = git("show", f"{sha}:{path}")
+            versions.append((sha, _rows_of(text)))
+        for key in missing:
+            now = _measured(self.rows[key])
+            sha = next((c for c, old in versions if key in old and _measured(old[key]) == now), "unrecorded")
+            self.rows[key].update(commit=sha, dirty=None, commit_from="the commit that stored the row")
+        if missing:
+            self._save(*missing)
+        return missing
 
     def fill(self, todo, measure, write, minutes: float):
         """Measure every ``(key, args)`` of ``todo`` not done yet as ``measure(*args)``, saving the row
@@ -52,6 +117,44 @@ class Rows:
         write(self)
 
 
+def _rows_of(text: str | None) -> dict:
+    try:
+        rows = json.loads(text) if text else {}
+    except ValueError:
+        return {}
+    return rows if isinstance(rows, dict) else {}
+
+
+def _measured(row) -> dict:
+    return {k: v for k, v in row.items() if k not in PROVENANCE} if isinstance(row, dict) else row
+
+
+# -- where a row is measured ------------------------------------------------------------------
+
+
+def git(*args: str) -> str | None:
+    try:
+        return subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def head() -> str:
+    return (git("rev-parse", "HEAD") or "").strip() or "unrecorded"
+
+
+def measured_on() -> dict:
+    """The commit, the code files that differ from it (None: unknown), the machine and the threads."""
+    import torch
+
+    status = git("status", "--porcelain", "--", *CODE)
+    return {"commit": head(), "dirty": None if status is None else sorted(line[3:] for line in status.splitlines()),
+            "threads": torch.get_num_threads(),
+            "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "torch": torch.__version__,
+                        "python": platform.python_version(),
+                        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}}
+
+
 def cpu_name() -> str:
     """The CPU's model name (from /proc/cpuinfo where there is one)."""
     try:
@@ -63,24 +166,66 @@ def cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def _torch_threads() -> int:
-    import torch
-
-    return torch.get_num_threads()
+# -- what a report says about its rows --------------------------------------------------------
 
 
-def machine(rows: "Rows | None" = None) -> str:
-    """The machine, with the torch thread count the rows were measured at (each row records its own;
-    without rows, this process's)."""
-    import torch
-
-    if rows is None:
-        threads = str(_torch_threads())
+def commit_text(row: dict) -> str:
+    sha = row.get("commit", "unrecorded")
+    if sha == "unrecorded":
+        return "commit unrecorded"
+    dirty = row.get("dirty")
+    if dirty is None:
+        state = "stored at this commit; its code state then unrecorded" if row.get("commit_from") else "code state unrecorded"
+    elif not dirty:
+        state = "code as committed"
     else:
-        counts = sorted({r.get("threads") for r in rows.rows.values()}, key=str)
-        threads = " or ".join("unrecorded" if c is None else str(c) for c in counts) + " (per row)" * (len(counts) > 1)
-    return (f"{cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, torch threads {threads}, "
-            f"Python {platform.python_version()}")
+        state = f"code changed in {len(dirty)} file(s): " + ", ".join(dirty[:3]) + (" …" if len(dirty) > 3 else "")
+    return f"commit `{sha[:10]}` ({state})"
+
+
+def machine_text(row: dict) -> str:
+    m, threads = row.get("machine"), row.get("threads")
+    where = "machine unrecorded" if not m else (
+        f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, Python {m['python']}" + (f", GPU {m['gpu']}" if m.get("gpu") else ""))
+    return f"{where}, torch threads {'unrecorded' if threads is None else threads}"
+
+
+def provenance(rows: dict[str, dict]) -> list[str]:
+    """Which commit(s) and machine(s) ``rows`` were measured on, saying so when there are several."""
+    lines = []
+    for label, text in (("commit", commit_text), ("machine", machine_text)):
+        groups: dict[str, list[str]] = {}
+        for key in sorted(rows):
+            groups.setdefault(text(rows[key]), []).append(key)
+        if len(groups) == 1:
+            lines.append(f"Measured on: {next(iter(groups))} (every row).")
+        elif groups:
+            lines.append(f"Measured on **{len(groups)} different {label}s**" + " (or code states)" * (label == "commit") + ":")
+            lines += [f"- {t}: {', '.join(keys)}" for t, keys in groups.items()]
+        lines.append("")
+    return lines[:-1]
+
+
+def stale_banner(row: dict) -> str | None:
+    s = row.get("stale")
+    return None if s is None else (f"**Stale** ({s['reason']}; measured at `{s['measured_at'][:10]}`, marked at "
+                                   f"`{s['marked_at'][:10]}`): rerun to replace.")
+
+
+def report(rows: Rows, table) -> list[str]:
+    """``table(rows)`` of the current rows, then, apart under their own heading, of the stale ones
+    with each reason and the commit they were measured at; then where the rows come from."""
+    current, stale = rows.current(), rows.stale()
+    lines = table(current) if current else ["No current rows: every measured row is stale (below)." if stale
+                                            else "No rows measured yet."]
+    if stale:
+        reasons: dict[str, list[str]] = {}
+        for key, r in sorted(stale.items()):
+            reasons.setdefault(f"{r['stale']['reason']}; measured at `{r['stale']['measured_at'][:10]}`", []).append(key)
+        lines += ["", f"## Stale rows ({len(stale)} of {len(rows.rows)}): not current, rerun to replace", ""]
+        lines += [f"- {reason}: {', '.join(keys)}" for reason, keys in reasons.items()]
+        lines += [""] + table(stale)
+    return lines + ["", "## Where the rows were measured", "", *provenance(rows.rows)]
 
 
 class Deadline:
@@ -101,3 +246,30 @@ def gain(base, other) -> str:
     if base is None or other is None or base == 0:
         return "–"
     return f"{(other - base) / base * 100:+.1f} %"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description="mark rows stale, or backfill their commits from git history")
+    sub = parser.add_subparsers(dest="command", required=True)
+    stale = sub.add_parser("stale", help="mark rows stale")
+    stale.add_argument("table")
+    stale.add_argument("--match", action="append", help="a glob on row keys; repeatable (default every row)")
+    stale.add_argument("--exclude", action="append", default=[], help="a glob of rows to leave; repeatable")
+    stale.add_argument("--reason", required=True)
+    backfill = sub.add_parser("backfill", help="record the commit that stored each row without one")
+    backfill.add_argument("table")
+    args = parser.parse_args(argv)
+    rows = Rows(args.table)
+    if not rows.path.is_file():
+        parser.error(f"no table {rows.path}")
+    if args.command == "stale":
+        keys = rows.mark_stale(args.reason, args.match or ["*"], args.exclude)
+        print(f"{rows.path.name}: {len(keys)} row(s) marked stale" + "".join(f"\n  {k}" for k in keys))
+    else:
+        keys = rows.backfill()
+        print(f"{rows.path.name}: {len(keys)} row(s) backfilled"
+              + "".join(f"\n  {k}: {rows.rows[k]['commit'][:10]}" for k in keys))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,5 +1,8 @@
-"""benchmarks/rows.py: the resumable result rows every benchmark table is written from."""
+"""benchmarks/rows.py: the resumable result rows every benchmark table is written from, and where
+each row was measured."""
 
+import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -13,18 +16,116 @@ import rows  # noqa: E402
 
 @pytest.fixture
 def results_here(tmp_path, monkeypatch):
-    monkeypatch.setattr(rows, "HERE", tmp_path)
+    """A scratch git repository holding one code file, with benchmarks/ in it."""
+    for name, value in (("NAME", "t"), ("EMAIL", "t@example.org")):
+        monkeypatch.setenv(f"GIT_AUTHOR_{name}", value)
+        monkeypatch.setenv(f"GIT_COMMITTER_{name}", value)
+    monkeypatch.setattr(rows, "REPO", tmp_path)
+    monkeypatch.setattr(rows, "HERE", tmp_path / "benchmarks")
+    (tmp_path / "socialpose_core").mkdir()
+    (tmp_path / "socialpose_core" / "model.py").write_text("x = 1\n")
+    git(tmp_path, "init", "-q")
+    commit(tmp_path, "first")
     return tmp_path
 
 
-def test_rows_from_two_writers_are_merged_and_record_their_threads(results_here):
+def git(repo, *args) -> str:
+    return subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True, text=True).stdout.strip()
+
+
+def commit(repo, message) -> str:
+    git(repo, "add", "-A")
+    git(repo, "commit", "-q", "-m", message)
+    return git(repo, "rev-parse", "HEAD")
+
+
+def test_add_records_the_commit_the_dirty_code_files_and_the_machine(results_here):
+    table = rows.Rows("t")
+    table.add("clean", {"ade": 1.0})
+    (results_here / "socialpose_core" / "model.py").write_text("x = 2\n")
+    (results_here / "notes.txt").write_text("not code\n")
+    table.add("dirty", {"ade": 2.0})
+    stored = json.loads(table.path.read_text())
+    assert stored["clean"]["commit"] == git(results_here, "rev-parse", "HEAD") == stored["dirty"]["commit"]
+    assert stored["clean"]["dirty"] == [] and stored["dirty"]["dirty"] == ["socialpose_core/model.py"]
+    assert stored["clean"]["threads"] == torch.get_num_threads()
+    assert stored["clean"]["machine"] == {"cpu": rows.cpu_name(), "cores": rows.os.cpu_count(),
+                                          "torch": torch.__version__, "python": rows.platform.python_version(),
+                                          "gpu": stored["clean"]["machine"]["gpu"]}
+    assert "code changed in 1 file(s): socialpose_core/model.py" in "\n".join(rows.provenance(stored))
+
+
+def test_a_report_from_rows_of_two_commits_says_so_and_names_their_rows(results_here):
+    first = git(results_here, "rev-parse", "HEAD")
+    rows.Rows("t").add("a", {"ade": 1.0})
+    (results_here / "socialpose_core" / "model.py").write_text("x = 2\n")
+    second = commit(results_here, "second")
+    table = rows.Rows("t")
+    table.add("b", {"ade": 2.0})
+    text = "\n".join(rows.report(table, lambda r: [f"| {k} |" for k in r]))
+    assert "**2 different commits** (or code states)" in text
+    assert f"- commit `{first[:10]}` (code as committed): a" in text
+    assert f"- commit `{second[:10]}` (code as committed): b" in text
+    one = "\n".join(rows.provenance({"b": table.rows["b"]}))
+    assert one.startswith(f"Measured on: commit `{second[:10]}` (code as committed) (every row).")
+
+
+def test_stale_rows_are_reported_apart_with_reason_and_commit(results_here):
+    table = rows.Rows("t")
+    table.add("keep", {"ade": 1.0})
+    table.add("old", {"ade": 2.0})
+    assert table.mark_stale("recipes changed", match=["old"]) == ["old"]
+    text = "\n".join(rows.report(table, lambda r: ["| key |", *(f"| {k} |" for k in r)]))
+    current, _, stale = text.partition("## Stale rows (1 of 2)")
+    assert "| keep |" in current and "| old |" not in current
+    sha = git(results_here, "rev-parse", "HEAD")[:10]
+    assert f"- recipes changed; measured at `{sha}`: old" in stale and "| old |" in stale and "| keep |" not in stale
+    assert "Stale" in rows.stale_banner(table.rows["old"]) and rows.stale_banner(table.rows["keep"]) is None
+
+
+def test_the_stale_command_marks_matching_rows_once_and_keeps_earlier_reasons(results_here, capsys):
+    table = rows.Rows("t")
+    for key in ("synthetic/constant_velocity", "synthetic/vanilla_lstm", "bandai/vanilla_lstm"):
+        table.add(key, {"ade": 1.0})
+    rows.main(["stale", "t", "--match", "synthetic/*", "--exclude", "*/constant_velocity", "--reason", "recipes"])
+    assert "1 row(s) marked stale" in capsys.readouterr().out
+    rows.main(["stale", "t", "--reason", "recipes"])  # every row; the one marked already is left
+    rows.main(["stale", "t", "--match", "synthetic/vanilla_lstm", "--reason", "slow path"])
+    stored = json.loads(table.path.read_text())
+    assert stored["synthetic/vanilla_lstm"]["stale"]["reason"] == "recipes; slow path"
+    assert stored["bandai/vanilla_lstm"]["stale"]["reason"] == "recipes"
+    assert stored["synthetic/vanilla_lstm"]["stale"]["measured_at"] == stored["synthetic/vanilla_lstm"]["commit"]
+    assert stored["synthetic/vanilla_lstm"]["ade"] == 1.0  # the values stay
+
+
+def test_a_remeasured_row_is_current_again(results_here):
+    table = rows.Rows("t")
+    table.add("a", {"ade": 1.0})
+    table.mark_stale("recipes")
+    table.add("a", {"ade": 0.5})
+    assert rows.Rows("t").current().keys() == {"a"}
+
+
+def test_backfill_finds_the_commit_that_first_stored_each_row_unchanged(results_here):
+    path = results_here / "benchmarks" / "results" / "t.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"a": {"ade": 1.0}}))
+    first = commit(results_here, "a")
+    path.write_text(json.dumps({"a": {"ade": 1.0, "threads": 1}, "b": {"ade": 2.0}}))  # a: only its threads added
+    second = commit(results_here, "b")
+    path.write_text(json.dumps({"a": {"ade": 1.0, "threads": 1}, "b": {"ade": 2.0}, "c": {"ade": 3.0}}))
+    assert sorted(rows.Rows("t").backfill()) == ["a", "b", "c"]
+    stored = rows.Rows("t").rows
+    assert (stored["a"]["commit"], stored["b"]["commit"], stored["c"]["commit"]) == (first, second, "unrecorded")
+    assert "stored at this commit" in rows.commit_text(stored["a"]) and rows.Rows("t").backfill() == []
+
+
+def test_rows_from_two_writers_are_merged(results_here):
     first, second = rows.Rows("t"), rows.Rows("t")
     first.add("a", {"ade": 1.0})
     second.add("b", {"ade": 2.0})
     again = rows.Rows("t")
     assert again.rows["a"]["ade"] == 1.0 and again.rows["b"]["ade"] == 2.0
-    assert again.rows["a"]["threads"] == torch.get_num_threads()
-    assert f"torch threads {torch.get_num_threads()}," in rows.machine(again)
 
 
 def test_a_stale_reader_does_not_overwrite_a_row_remeasured_since_it_read_the_file(results_here):
@@ -33,13 +134,16 @@ def test_a_stale_reader_does_not_overwrite_a_row_remeasured_since_it_read_the_fi
     rows.Rows("t").add("a", {"budget": "small"})  # another process remeasures a
     stale.add("b", {"budget": "small"})
     assert rows.Rows("t").rows["a"]["budget"] == "small" and stale.rows["a"]["budget"] == "small"
+    stale.mark_stale("x", match=["b"])  # marking writes through the same merge
+    assert rows.Rows("t").rows["a"]["budget"] == "small" and "stale" in rows.Rows("t").rows["b"]
 
 
-def test_machine_says_when_rows_were_measured_at_different_thread_counts(results_here):
+def test_machine_text_says_when_rows_were_measured_at_different_thread_counts(results_here):
     table = rows.Rows("t")
     table.add("a", {"threads": 2})
     table.add("b", {"threads": None})
-    assert "torch threads 2 or unrecorded (per row)" in rows.machine(table)
+    text = "\n".join(rows.provenance(table.rows))
+    assert "**2 different machines**" in text and "torch threads 2: a" in text and "torch threads unrecorded: b" in text
 
 
 def test_fill_measures_only_missing_rows_and_stops_at_the_time_box(results_here):
