@@ -1,12 +1,13 @@
 """benchmarks/eth_ucy.md: the ETH/UCY leave-one-out protocol, trajectory only, beside published figures.
 
     OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py [--budget small] [--minutes 40] [--only NAME] [--scene NAME]
+                                           [--report-only]
 
 ``--only`` and ``--scene`` (each repeatable) pick rows, so two processes can fill one table.
 
 Observe 8, predict 12 at 2.5 fps; ADE/FDE averaged over all agents of the test scenes (as published);
 multimodal models report the best of their K modes per agent (Social-GAN: best of 20). Resumes per
-row from benchmarks/results/eth_ucy-<budget>.json.
+row from benchmarks/results/eth_ucy-<budget>.json; ``--report-only`` rewrites the Markdown from it.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from rows import SHARED_DATA, Rows, fmt, machine  # noqa: E402
+from rows import SHARED_DATA, Rows, fmt, report  # noqa: E402
 
 SCENES = ["eth", "hotel", "univ", "zara1", "zara2"]
 BACKBONES = ["constant_velocity", "vanilla_lstm", "social_lstm", "directional_lstm", "social_gan",
@@ -63,8 +64,9 @@ def epochs(backbone: str, budget: str) -> str:
 def write(rows: Rows, budget: str):
     lines = [
         "# ETH/UCY leave-one-out, trajectory only", "",
-        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py --budget {budget}` (resumes per row).", "",
-        f"Machine: {machine(rows)}. Budget `{budget}` (optimiser steps and training scenes capped, see docs/design.md), "
+        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py --budget {budget}` (resumes per row; "
+        f"`--report-only` rewrites this file from benchmarks/results/eth_ucy-{budget}.json).", "",
+        f"Budget `{budget}` (optimiser steps and training scenes capped, see docs/design.md), "
         f"seed {SEED}; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over all agents of all test scenes; "
         "models with K > 1 modes report each agent's best of K. Data: ../shared/data/eth-ucy "
         "(as redistributed by the Social-GAN authors).", "",
@@ -73,13 +75,25 @@ def write(rows: Rows, budget: str):
         "future and the table averages the scenes, so a window counts once per fully seen pedestrian, as the "
         "published figures count every agent of every window. Epochs: passes over the training scenes the "
         "budget keeps (optimiser steps × batch / training scenes).", "",
-        "| backbone | epochs | " + " | ".join(SCENES) + " | average | published (Social-GAN Table 1) |",
-        "|---|---|" + "---|" * (len(SCENES) + 2),
     ]
+    notes = []
+    missing = [f"{b}/{s}" for b in BACKBONES for s in SCENES if f"{b}/{s}" not in rows.rows]
+    if missing:
+        notes += ["", f"Not measured yet ({len(missing)} rows; rerun the command to continue): " + ", ".join(missing) + "."]
+    seconds = [r["seconds"] for r in rows.rows.values() if "seconds" in r]
+    if seconds:
+        notes += ["", f"Wall time per measured row: {min(seconds):.0f}–{max(seconds):.0f} s on a shared, loaded machine."]
+    lines += report(rows, lambda r: table(r, budget), notes)
+    (Path(__file__).resolve().parent / "eth_ucy.md").write_text("\n".join(lines) + "\n")
+
+
+def table(rows: dict, budget: str) -> list[str]:
+    lines = ["| backbone | epochs | " + " | ".join(SCENES) + " | average | published (Social-GAN Table 1) |",
+             "|---|---|" + "---|" * (len(SCENES) + 2)]
     for backbone in BACKBONES:
         cells, ades, fdes = [], [], []
         for scene in SCENES:
-            r = rows.rows.get(f"{backbone}/{scene}")
+            r = rows.get(f"{backbone}/{scene}")
             if r is None:
                 cells.append("–")
                 continue
@@ -92,13 +106,7 @@ def write(rows: Rows, budget: str):
         pub = PUBLISHED.get(backbone)
         lines.append(f"| {backbone} | {epochs(backbone, budget)} | " + " | ".join(cells) + f" | {avg} | "
                      + (f"{pub[0]}: {pub[1]:.2f} / {pub[2]:.2f}" if pub else "–") + " |")
-    missing = [f"{b}/{s}" for b in BACKBONES for s in SCENES if f"{b}/{s}" not in rows.rows]
-    if missing:
-        lines += ["", f"Not measured yet ({len(missing)} rows; rerun the command to continue): " + ", ".join(missing) + "."]
-    seconds = [r["seconds"] for r in rows.rows.values() if "seconds" in r]
-    if seconds:
-        lines += ["", f"Wall time per measured row: {min(seconds):.0f}–{max(seconds):.0f} s on this (shared, loaded) machine."]
-    (Path(__file__).resolve().parent / "eth_ucy.md").write_text("\n".join(lines) + "\n")
+    return lines
 
 
 def main():
@@ -107,7 +115,10 @@ def main():
     parser.add_argument("--minutes", type=float, default=40.0)
     parser.add_argument("--only", action="append", help="a backbone; repeatable")
     parser.add_argument("--scene", action="append", choices=SCENES, help="a left-out scene; repeatable")
+    parser.add_argument("--report-only", action="store_true", help="rewrite eth_ucy.md from the stored rows")
     args = parser.parse_args()
+    if args.report_only:
+        return write(Rows(f"eth_ucy-{args.budget}"), args.budget)
     if not (SHARED_DATA / "eth-ucy").is_dir():
         sys.exit(f"{SHARED_DATA / 'eth-ucy'} is absent")
     from socialpose_core.plugins import get_manager

@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from rows import HERE, SHARED_DATA, Deadline, Rows, machine  # noqa: E402
+from rows import HERE, SHARED_DATA, Deadline, Rows, provenance, stale_banner  # noqa: E402
 
 DATA = {
     "synthetic": ("synthetic", {}),
@@ -45,15 +45,15 @@ MAIN_BACKBONES = {
     "bandai": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm,social_gan,"
               "directional_gan,eqmotion,social_transmotion,autobots",
 }
+# no figure of its own: the step times it refers to are speed.md's rows
 MACHINE_NOTE = (
-    "What fits here: this machine has 2 CPU cores and no GPU. Measured on it (1 thread), one optimiser step of the "
-    "full-size models takes about 17 s for AutoBots on 64 synthetic scenes, 35 s for Social-Transmotion, 20 s for the "
-    "Trajectory Transformer, 5 s for Social-GAN, 3 s for EqMotion and 0.1-0.9 s for the LSTMs, so the 1200 steps of "
-    "`small` would take AutoBots alone about 6 hours per model on the synthetic crowd. The analysis tables therefore "
-    "run on the vanilla LSTM (`--backbone vanilla_lstm`; the paper's is AutoBots, the experiments' default), and "
-    "`main` on the backbones listed in its command. Bandai's clips hold few agents, so there `main` runs every "
-    "backbone but the Trajectory Transformer. With a GPU: `python benchmarks/paper_tables.py --backbone autobots "
-    "--opt main:backbones=` (empty: every registered backbone).")
+    "What fits a CPU: one training step of the full-size attention backbones (AutoBots, Social-Transmotion, the "
+    "Trajectory Transformer) and of the GANs costs far more than the LSTMs' (benchmarks/speed.md, column "
+    "\"train scenes/s\", measured on the machine its header names), too much for the steps of `small` on every "
+    "model of every table. The analysis tables therefore run on the vanilla LSTM (`--backbone vanilla_lstm`; the "
+    "paper's is AutoBots, the experiments' default), and `main` on the backbones listed in its command. Bandai's "
+    "clips hold few agents a scene, so there `main` runs every backbone but the Trajectory Transformer. With a GPU: "
+    "`python benchmarks/paper_tables.py --backbone autobots --opt main:backbones=` (empty: every registered backbone).")
 ROOT = HERE.parent / "runs" / "paper_tables"
 
 
@@ -87,7 +87,7 @@ def run_table(name: str, data_key: str, budget: str, say, backbone=None, options
 def _body(report: str, data_key: str, name: str) -> str:
     """The report's sections, one heading level down, figure links pointing at benchmarks/paper_tables/."""
     lines = report.splitlines()
-    body = "\n".join(lines[1:]).replace(str(SHARED_DATA), "../shared/data")  # drop the title; no local paths
+    body = re.sub(r"/[^\s`'\"]*/shared/data", "../shared/data", "\n".join(lines[1:]))  # no title, no local paths
     body = re.sub(r"^## ", "#### ", body, flags=re.M)
     body = re.sub(r"\]\(([^)/]+\.png)\)", rf"](paper_tables/{data_key}/{name}/\1)", body)
     return body.strip()
@@ -132,8 +132,12 @@ def write(rows: Rows, budget_default: str):
              "schedule, so compare rows within a table, not with the paper's values.", "",
              f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/paper_tables.py --budget {budget_default} --data DATA` "
              "with DATA `synthetic` or `bandai` (resumes per table; `--table NAME` reruns one; `--redo` "
-             "measures again; results kept in benchmarks/results/paper_tables.json)." + _totals(rows),
-             "", f"Machine: {machine(rows)}.", "", MACHINE_NOTE, ""]
+             "measures again; `--report-only` rewrites this file from benchmarks/results/paper_tables.json)."
+             + _totals(rows), "", *provenance(rows.rows), "", MACHINE_NOTE, ""]
+    stale = rows.stale()
+    if stale:
+        lines += [f"**{len(stale)} of the {len(rows.rows)} tables below are stale** (each says so under its heading, "
+                  "with the reason and the commit it was measured at); rerun them to replace them.", ""]
     missing = []
     for data_key in DATA:
         present = [n for n in EXPERIMENTS if f"{data_key}/{n}" in rows.rows]
@@ -150,10 +154,12 @@ def write(rows: Rows, budget_default: str):
             data, _ = DATA[data_key]
             data_arg = "" if data == "synthetic" else f" --data {data.replace(str(SHARED_DATA), '../shared/data')}"
             opts = "".join(f" --opt {k}={v}" for k, v in r.get("options", {}).items())
-            lines += [f"### {name} — {EXPERIMENTS[name].paper}", "",
+            banner = stale_banner(r)
+            lines += [f"### {name} — {EXPERIMENTS[name].paper}" + " (stale)" * bool(banner), "",
+                      *([banner, ""] if banner else []),
                       f"`socialpose experiment {name}{data_arg} --budget {r['budget']} --backbone {r['backbone']}{opts}` "
                       f"— budget **{r['budget']}**, "
-                      f"{r['seconds']:.0f} s on this machine" + _cached(r) + ".", "",
+                      f"{r['seconds']:.0f} s of wall time" + _cached(r) + ".", "",
                       _body(r["report"], data_key, name), ""]
         for name, why in NOT_FOR.get(data_key, {}).items():
             lines += [f"### {name} — not run on {data_key}", "", why + ".", ""]
@@ -179,7 +185,8 @@ def main(argv=None):
                         help="NAME:key=value: an experiment option (main:backbones defaults to MAIN_BACKBONES)")
     parser.add_argument("--minutes", type=float, default=150.0, help="start no new table after this long")
     parser.add_argument("--redo", action="store_true", help="run tables already measured at their budget again")
-    parser.add_argument("--write-only", action="store_true", help="only rewrite paper_tables.md from the results")
+    parser.add_argument("--report-only", "--write-only", dest="report_only", action="store_true",
+                        help="only rewrite paper_tables.md from the stored results")
     args = parser.parse_args(argv)
     rows = Rows("paper_tables")
     own = dict(s.split("=", 1) for s in args.set)
@@ -187,7 +194,7 @@ def main(argv=None):
     for o in args.opt:
         table, _, kv = o.partition(":")
         opts.setdefault(table, {}).update([kv.split("=", 1)])
-    if not args.write_only:
+    if not args.report_only:
         deadline = Deadline(args.minutes)
         names = args.table or tables()
         for data_key in args.data or ["synthetic"]:

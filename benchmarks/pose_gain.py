@@ -1,8 +1,9 @@
 """benchmarks/pose_gain.md: every backbone without pose, with 2D and with 3D pose, same seed and budget.
 
-    OMP_NUM_THREADS=1 python benchmarks/pose_gain.py [--budget small] [--minutes 40] [--only NAME]
+    OMP_NUM_THREADS=1 python benchmarks/pose_gain.py [--budget small] [--minutes 40] [--only NAME] [--report-only]
 
-Rows already measured (benchmarks/results/pose_gain.json) are kept; rerun to fill the rest.
+Rows already measured (benchmarks/results/pose_gain-<budget>.json) are kept; rerun to fill the rest;
+``--report-only`` rewrites the Markdown from them without measuring.
 Data: the synthetic crowd (built in) and the real Bandai walks (../shared/data/bandai-motion-2-train,
 split by clip with a fixed seed, 4 + 12 steps at 5 fps; 2D from the reader's virtual camera).
 """
@@ -16,7 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from rows import SHARED_DATA, Rows, fmt, gain, machine  # noqa: E402
+from rows import SHARED_DATA, Rows, fmt, gain, report  # noqa: E402
 
 BACKBONES = ["constant_velocity", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
              "social_gan", "directional_gan", "autobots", "trajectory_transformer", "eqmotion", "social_transmotion"]
@@ -53,18 +54,25 @@ def write(rows: Rows, budget: str):
     lines = [
         "# Pose gain: each backbone without pose, with 2D and with 3D pose", "",
         f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/pose_gain.py --budget {budget}` (resumes per row; "
-        "results kept in benchmarks/results/pose_gain.json).", "",
-        f"Machine: {machine(rows)}. Budget `{budget}` for every model, seed {SEED}; the pose models and their "
+        f"results kept in benchmarks/results/pose_gain-{budget}.json; `--report-only` rewrites this file from them).", "",
+        f"Budget `{budget}` for every model, seed {SEED}; the pose models and their "
         "trajectory-only twins share every setting but the pose. ADE/FDE: most likely mode of the primary agent, "
         "metres (the GANs' k modes are equally likely, so theirs is one sample, the first); gain = relative change "
         "against trajectory only (negative is better). constant_velocity ignores "
         "pose (its rows are a check). Bandai: 3D from the motion capture, 2D from the bvh reader's virtual "
         "camera, placed from each clip's first frame (docs/datasets.md).", "",
-        "| data | backbone | test scenes | traj. only ADE/FDE | + 2D ADE/FDE | gain ADE | + 3D ADE/FDE | gain ADE | gain FDE |",
-        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for key in sorted(rows.rows, key=lambda k: (k.split("/")[0], BACKBONES.index(k.split("/")[1]) if k.split("/")[1] in BACKBONES else 99)):
-        r = rows.rows[key]
+    missing = [f"{d}/{b}" for d in DATASETS for b in BACKBONES if f"{d}/{b}" not in rows.rows]
+    notes = ["", f"Not measured yet ({len(missing)} rows): " + ", ".join(missing) + "."] if missing else []
+    lines += report(rows, table, notes)
+    (Path(__file__).resolve().parent / "pose_gain.md").write_text("\n".join(lines) + "\n")
+
+
+def table(rows: dict) -> list[str]:
+    lines = ["| data | backbone | test scenes | traj. only ADE/FDE | + 2D ADE/FDE | gain ADE | + 3D ADE/FDE | gain ADE | gain FDE |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for key in sorted(rows, key=lambda k: (k.split("/")[0], BACKBONES.index(k.split("/")[1]) if k.split("/")[1] in BACKBONES else 99)):
+        r = rows[key]
         data, backbone = key.split("/", 1)
         if "error" in r:
             lines.append(f"| {data} | {backbone} | – | {r['error']} | | | | | |")
@@ -75,10 +83,7 @@ def write(rows: Rows, budget: str):
             f"{fmt(d2.get('ade'))} / {fmt(d2.get('fde'))} | {gain(n.get('ade'), d2.get('ade'))} | "
             f"{fmt(d3.get('ade'))} / {fmt(d3.get('fde'))} | {gain(n.get('ade'), d3.get('ade'))} | "
             f"{gain(n.get('fde'), d3.get('fde'))} |")
-    missing = [f"{d}/{b}" for d in DATASETS for b in BACKBONES if f"{d}/{b}" not in rows.rows]
-    if missing:
-        lines += ["", f"Not measured yet ({len(missing)} rows): " + ", ".join(missing) + "."]
-    (Path(__file__).resolve().parent / "pose_gain.md").write_text("\n".join(lines) + "\n")
+    return lines
 
 
 def main():
@@ -87,7 +92,10 @@ def main():
     parser.add_argument("--minutes", type=float, default=40.0, help="start no new row after this long")
     parser.add_argument("--only", action="append", help="backbone(s) to measure")
     parser.add_argument("--data", action="append", help="dataset label(s) to measure")
+    parser.add_argument("--report-only", action="store_true", help="rewrite pose_gain.md from the stored rows")
     args = parser.parse_args()
+    if args.report_only:
+        return write(Rows(f"pose_gain-{args.budget}"), args.budget)
     from socialpose_core.plugins import get_manager
 
     known = get_manager().backbones

@@ -212,12 +212,14 @@ def stale_banner(row: dict) -> str | None:
                                    f"`{s['marked_at'][:10]}`): rerun to replace.")
 
 
-def report(rows: Rows, table) -> list[str]:
-    """``table(rows)`` of the current rows, then, apart under their own heading, of the stale ones
-    with each reason and the commit they were measured at; then where the rows come from."""
+def report(rows: Rows, table, notes=()) -> list[str]:
+    """``table(rows)`` of the current rows and the ``notes`` lines, then, apart under their own
+    heading, the table of the stale rows with each reason and the commit they were measured at; then
+    where the rows come from."""
     current, stale = rows.current(), rows.stale()
     lines = table(current) if current else ["No current rows: every measured row is stale (below)." if stale
                                             else "No rows measured yet."]
+    lines += list(notes)
     if stale:
         reasons: dict[str, list[str]] = {}
         for key, r in sorted(stale.items()):
