@@ -174,7 +174,9 @@ def commit_text(row: dict) -> str:
     if sha == "unrecorded":
         return "commit unrecorded"
     dirty = row.get("dirty")
-    if dirty is None:
+    if row.get("recovered_from"):
+        state = f"recovered from {row['recovered_from']}"
+    elif dirty is None:
         state = "stored at this commit; its code state then unrecorded" if row.get("commit_from") else "code state unrecorded"
     elif not dirty:
         state = "code as committed"
@@ -200,7 +202,8 @@ def provenance(rows: dict[str, dict]) -> list[str]:
         if len(groups) == 1:
             lines.append(f"Measured on: {next(iter(groups))} (every row).")
         elif groups:
-            lines.append(f"Measured on **{len(groups)} different {label}s**" + " (or code states)" * (label == "commit") + ":")
+            lines.append(f"Measured on **{len(groups)} different {label}s**"
+                         + (" (or code states)" if label == "commit" else " (or thread counts)") + ":")
             lines += [f"- {t}: {', '.join(keys)}" for t, keys in groups.items()]
         lines.append("")
     return lines[:-1]

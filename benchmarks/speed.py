@@ -2,7 +2,8 @@
 
     python benchmarks/speed.py [--threads 2] [--steps 3] [--latency-scenes 20] [--backbones a,b] [--data synthetic]
 
-One command regenerates the whole file (under 10 minutes at the default size on a 2-core CPU).
+One command regenerates the whole file; each measured variant is a row of benchmarks/results/speed.json
+(``--report-only`` rewrites the Markdown from those rows).
 What it measures, per registered backbone, in our configuration and — where the issue names one —
 the reference implementation's configuration (social_lstm: n 16, two-layer grid embedding
 1024 → 256; directional_gan: k 3; autobots: AutoBot-Joint K 6, hidden 128, tx 384, 16 heads,
@@ -33,7 +34,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -44,7 +44,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from rows import cpu_name  # noqa: E402
+from rows import Rows, report  # noqa: E402
 
 # The reference implementations' figures (issue 9: 2 cores, torch 2.13 CPU, OMP_NUM_THREADS=2,
 # real Trajnet++ scenes of ~10 agents; about ±50 % between runs): train scenes/s, batch-1 ms.
@@ -71,15 +71,6 @@ def variants(name: str, backbone_cls) -> list[tuple[str, dict, int | None]]:
 
 
 # -- the pieces --------------------------------------------------------------------------------
-
-
-def machine_header(threads: int) -> dict:
-    import torch
-
-    return {"cpu": cpu_name(), "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
-            "threads": threads, "platform": platform.platform(), "load_before": os.getloadavg(),
-            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-            "date": time.strftime("%Y-%m-%d %H:%M")}
 
 
 def matmul_peak(threads: int) -> float:
@@ -363,78 +354,97 @@ def bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_
 
 
 def fmt(x, digits=1):
-    if x is None:
-        return "—"
-    return f"{x:.{digits}f}"
+    return "—" if x is None else f"{x:.{digits}f}"
 
 
-def write_markdown(path: Path, header: dict, peak: float, results: dict, rss: dict, args, elapsed: float, devices):
+def write_markdown(path: Path, rows: Rows):
+    runs = [r for r in rows.rows.values() if "settings" in r]
+    loads = [x for r in runs for x in r.get("load", [])]
+    settings = sorted({settings_text(r) for r in runs})
+    seconds = [r["seconds"] for r in runs if "seconds" in r]
     lines = ["# Speed: training throughput, batch-1 latency, pose overhead, FLOPs, memory", "",
-             f"Regenerate: `{header['command']}` ({elapsed / 60:.1f} min for this file).", "",
-             f"- machine: {header['cpu']}, {header['cores']} cores; {header['platform']}",
-             f"- torch {header['torch']}, Python {header['python']}, torch threads {header['threads']} "
-             f"(OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}); GPU: {header['cuda'] or 'none'}",
-             f"- load average (1, 5, 15 min) before: {', '.join(f'{x:.2f}' for x in header['load_before'])}; "
-             f"after: {', '.join(f'{x:.2f}' for x in header['load_after'])} — other work shared the cores, so "
-             "absolute figures are pessimistic; compared variants ran interleaved in one process (medians), "
-             "so the load cancels in the ratios",
-             f"- this CPU's measured float32 matmul peak at {header['threads']} thread(s): {peak:.0f} GFLOP/s",
-             f"- data: {args.data} scenes of {header['agents']:.1f} agents on average, 9 + 12 steps, 3D pose; "
-             f"train batches of the backbone's batch size, latency over {args.latency_scenes} test scenes "
-             f"(batch 1, {args.passes} passes, mean ± std), up to {args.steps} timed training steps (median; fewer once a model's steps pass 20 s)",
-             "", "## Every backbone", "",
+             "Regenerate: `python benchmarks/speed.py` (every row; 2 threads by default, as the references were "
+             "measured; `--backbones a,b` remeasures some; `--report-only` rewrites this file from "
+             "benchmarks/results/speed.json)." + (f" The rows' measuring took {sum(seconds) / 60:.1f} min." if seconds else ""), "",
+             "- commands: " + ", ".join(f"`{c}`" for c in sorted({r.get("command", "unrecorded") for r in runs})),
+             f"- load average (1 min) before and after each row: {min(loads):.2f}–{max(loads):.2f} — other work shared "
+             "the cores, so absolute figures are pessimistic; compared variants ran interleaved in one process "
+             "(medians), so the load cancels in the ratios" if loads else "- load average unrecorded",
+             "- this CPU's measured float32 matmul peak at the rows' thread count: "
+             + ", ".join(f"{x:.0f}" for x in sorted({r["peak_gflops"] for r in runs if "peak_gflops" in r})) + " GFLOP/s",
+             *(f"- data and passes: {t}" for t in settings), ""]
+    path.write_text("\n".join(lines + report(rows, tables)) + "\n")
+
+
+def settings_text(r: dict) -> str:
+    s = r["settings"]
+    agents = f" of {r['agents']:.1f} agents on average" if "agents" in r else ""
+    return (f"{s['data']} scenes{agents}, 9 + 12 steps, 3D pose; train batches of the backbone's batch size, "
+            f"latency over {s['latency_scenes']} test scenes (batch 1, {s['passes']} passes, mean ± std), up to "
+            f"{s['steps']} timed training steps (median; fewer once a model's steps pass 20 s)")
+
+
+def tables(rows: dict) -> list[str]:
+    """The sections of speed.md for ``rows`` (the backbones' and the memory rows)."""
+    results = {k: r for k, r in rows.items() if "backbone" in r}
+    memory = {r["epochs"] if not r.get("recompute") else "recompute": r["peak_rss_mib"]
+              for r in rows.values() if "peak_rss_mib" in r}
+    devices = sorted({k[: -len("_latency_ms")] for r in results.values() for p in ("none", "3d") for k in r[p]
+                      if k.endswith("_latency_ms") and k != "latency_ms"})
+    lines = ["### Every backbone", "",
              "| backbone | configuration | pose | batch | train scenes/s | batch-1 latency ms | train GFLOP/scene | "
              "train % of peak | inference GFLOP/scene | inference % of peak | fast − eager |"
-             + ("".join(f" {d} latency ms | {d} train scenes/s |" for d in devices[1:])),
-             "|---|---|---|---|---|---|---|---|---|---|---|" + "---|---|" * len(devices[1:])]
-    for (name, label), rows in results.items():
+             + ("".join(f" {d} latency ms | {d} train scenes/s |" for d in devices)),
+             "|---|---|---|---|---|---|---|---|---|---|---|" + "---|---|" * len(devices)]
+    for key, rs in sorted(results.items()):
         for pose in ("none", "3d"):
-            r = rows[pose]
+            r = rs[pose]
             peak_t = fmt(100 * r["train_peak_fraction"]) if r["train_peak_fraction"] is not None else "—"
-            line = (f"| {name} | {label} | {pose} | {r['batch_size']} | {fmt(r['train_scenes_s'])} | "
+            line = (f"| {rs['backbone']} | {rs['configuration']} | {pose} | {r['batch_size']} | {fmt(r['train_scenes_s'])} | "
                     f"{r['latency_ms']:.2f} ± {r['latency_std_ms']:.2f} | {r['train_gflop_per_scene']:.3f} | {peak_t} | "
                     f"{r['infer_gflop_per_scene']:.3f} | {fmt(100 * r['infer_peak_fraction'])} | {r['fast_vs_eager']:.1e} |")
-            for d in devices[1:]:
-                line += f" {r[f'{d}_latency_ms']:.2f} ± {r[f'{d}_latency_std_ms']:.2f} | {fmt(r.get(f'{d}_train_scenes_s'))} |"
+            for d in devices:
+                line += (f" {fmt(r.get(f'{d}_latency_ms'), 2)} ± {fmt(r.get(f'{d}_latency_std_ms'), 2)} | "
+                         f"{fmt(r.get(f'{d}_train_scenes_s'))} |")
             lines.append(line)
-    lines += ["", "## Pose overhead (3D pose, Social-Pose encoder, interleaved medians)", "",
+    lines += ["", "### Pose overhead (3D pose, Social-Pose encoder, interleaved medians)", "",
               "| backbone | configuration | training time | batch-1 latency |", "|---|---|---|---|"]
-    for (name, label), rows in results.items():
-        t = rows.get("train_overhead")
-        lines.append(f"| {name} | {label} | {'—' if t is None else f'{100 * t:+.1f} %'} | {100 * rows['latency_overhead']:+.1f} % |")
-    lines += ["", "## Against the reference implementations (issue 9's figures)", "",
+    for key, rs in sorted(results.items()):
+        t = rs.get("train_overhead")
+        lines.append(f"| {rs['backbone']} | {rs['configuration']} | {'—' if t is None else f'{100 * t:+.1f} %'} | "
+                     f"{100 * rs['latency_overhead']:+.1f} % |")
+    lines += ["", "### Against the reference implementations (issue 9's figures)", "",
               "The references were measured with 2 threads on an idle machine of this kind; the ratio uses the "
-              "*best* reference figure (the top of its range) and our figure at the thread count above.", "",
+              "*best* reference figure (the top of its range) and our figure at the row's thread count.", "",
               "| reference | reference train scenes/s | ours (same configuration) | ratio | target | "
               "reference batch-1 ms | ours batch-1 ms |", "|---|---|---|---|---|---|---|"]
     for name, (ref, (lo, hi), ref_ms) in REFERENCES.items():
-        keys = [k for k in results if k[0] == name]
-        if not keys:
+        mine = sorted((r["configuration"], r) for r in results.values() if r["backbone"] == name)
+        if not mine:
             continue
-        key = next((k for k in keys if k[1].startswith("reference")), keys[0])
-        r = results[key]["none"]
+        label, rs = next((m for m in mine if m[0].startswith("reference")), mine[0])
+        r = rs["none"]
         ratio = r["train_scenes_s"] / hi if r["train_scenes_s"] else None
-        lines.append(f"| {ref} | {lo}–{hi} | {fmt(r['train_scenes_s'])} ({key[1]}) | "
+        lines.append(f"| {ref} | {lo}–{hi} | {fmt(r['train_scenes_s'])} ({label}) | "
                      f"{'—' if ratio is None else f'{ratio:.1f}×'} | ≥ {TARGETS[name]}× | {ref_ms} | "
                      f"{r['latency_ms']:.1f} |")
-    if rss:
+    if {1, 3, "recompute"} <= memory.keys():
         from socialpose_core.engine.trainer import MMAP_THRESHOLD
 
-        lines += ["", "## Memory: autobots + 3D pose training at batch 64 (engine.trainer.train, own process)", "",
-                  f"- peak RSS, 1 epoch: {rss[1]:.0f} MiB; 3 epochs: {rss[3]:.0f} MiB "
-                  f"({100 * (rss[3] / rss[1] - 1):+.1f} %; the reference trains in 6.5 GB); the trainer fixes glibc's "
+        lines += ["", "### Memory: autobots + 3D pose training at batch 64 (engine.trainer.train, own process)", "",
+                  f"- peak RSS, 1 epoch: {memory[1]:.0f} MiB; 3 epochs: {memory[3]:.0f} MiB "
+                  f"({100 * (memory[3] / memory[1] - 1):+.1f} %; the reference trains in 6.5 GB); the trainer fixes glibc's "
                   f"mmap threshold at {MMAP_THRESHOLD >> 20} MiB (`engine.trainer.release_freed_memory`)",
                   f"- the same 1-epoch run with `checkpoint_decoder` true (decoder layers recomputed in the backward "
-                  f"pass; about 45 % more time per step, docs/backbones_attention.md): {rss['recompute']:.0f} MiB"]
-    lines += ["", "## Notes", "",
+                  f"pass; its time per step: docs/backbones_attention.md): {memory['recompute']:.0f} MiB"]
+    lines += ["", "### Notes", "",
               "- *fast − eager*: the largest difference of the predictions (predicted agents' positions, "
               "scales, mode logits) between the fast paths and the plain eager path (`FAST = False` in "
               "AutoBots, `GridPooling.sparse = False`, `PoolHiddenNet.sparse = False`), over test scenes and one training batch.",
               "- FLOPs: `torch.utils.flop_counter` (matmuls, attention; the sparse grid embedding's "
               "`embedding_bag` counted as 2 × entries × width); a training step's FLOPs include the "
-              "backward pass. % of peak = FLOPs per scene × scenes per second / the matmul peak.",
-              ""]
-    path.write_text("\n".join(lines))
+              "backward pass. % of peak = FLOPs per scene × scenes per second / the matmul peak."]
+    return lines
 
 
 def main():
@@ -449,11 +459,15 @@ def main():
     parser.add_argument("--data", default="synthetic")
     parser.add_argument("--no-rss", action="store_true")
     parser.add_argument("--out", default=str(HERE / "speed.md"))
+    parser.add_argument("--report-only", action="store_true", help="rewrite the Markdown from the stored rows")
     parser.add_argument("--rss-worker", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--rss-recompute", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.rss_worker:
         return rss_worker(args.rss_worker, args.rss_recompute)
+    rows = Rows("speed")
+    if args.report_only:
+        return write_markdown(Path(args.out), rows)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     import torch
 
@@ -462,34 +476,32 @@ def main():
 
     torch.set_num_threads(args.threads)
     started = time.perf_counter()
-    header = machine_header(args.threads)
-    header["command"] = "OMP_NUM_THREADS={} python benchmarks/speed.py{}".format(
-        args.threads, "".join(f" {a}" for a in sys.argv[1:]))
+    command = "OMP_NUM_THREADS={} python benchmarks/speed.py{}".format(args.threads, "".join(f" {a}" for a in sys.argv[1:]))
+    settings = {"data": args.data, "steps": args.steps, "passes": args.passes, "latency_scenes": args.latency_scenes}
     peak = matmul_peak(args.threads)
     train_scenes, test_scenes = load_scenes(args.data, 200, max(args.latency_scenes, 8))
-    header["agents"] = statistics.fmean(s.num_agents for s in test_scenes)
+    run = {"command": command, "settings": settings, "peak_gflops": peak,
+           "agents": statistics.fmean(s.num_agents for s in test_scenes)}
     devices = available_devices()
     manager = get_manager()
     names = [n.strip() for n in args.backbones.split(",") if n.strip()] or sorted(manager.backbones)
-    results = {}
     for name in names:
         cls = manager.backbone(name)
         for label, backbone_config, batch_size in variants(name, cls):
-            t0 = time.perf_counter()
-            results[(name, label)] = bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_scenes,
-                                                    args, peak, devices)
-            print(f"{name} [{label}]: {time.perf_counter() - t0:.0f} s", {p: (results[(name, label)][p]["train_scenes_s"],
-                  results[(name, label)][p]["latency_ms"]) for p in ("none", "3d")}, flush=True)
-    rss = {} if args.no_rss else {1: peak_rss(1, args.threads), 3: peak_rss(3, args.threads),
-                                  "recompute": peak_rss(1, args.threads, recompute=True)}
-    header["load_after"] = os.getloadavg()
-    elapsed = time.perf_counter() - started
-    write_markdown(Path(args.out), header, peak, results, rss, args, elapsed, devices)
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "speed.json").write_text(json.dumps(
-        {"header": header, "peak_gflops": peak, "rss_mib": rss,
-         "results": {f"{n} | {l}": r for (n, l), r in results.items()}}, indent=1, default=str))
-    print(f"wrote {args.out} in {elapsed / 60:.1f} min")
+            t0, load = time.perf_counter(), os.getloadavg()[0]
+            r = bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_scenes, args, peak, devices)
+            rows.add(f"{name} | {label}", {**run, **r, "backbone": name, "configuration": label,
+                                           "seconds": time.perf_counter() - t0, "load": [load, os.getloadavg()[0]]})
+            print(f"{name} [{label}]: {time.perf_counter() - t0:.0f} s",
+                  {p: (r[p]["train_scenes_s"], r[p]["latency_ms"]) for p in ("none", "3d")}, flush=True)
+    if not args.no_rss:
+        for key, epochs, recompute in (("1 epoch", 1, False), ("3 epochs", 3, False), ("1 epoch, checkpoint_decoder", 1, True)):
+            t0, load = time.perf_counter(), os.getloadavg()[0]
+            rows.add(f"memory | {key}", {**run, "peak_rss_mib": peak_rss(epochs, args.threads, recompute), "epochs": epochs,
+                                         "recompute": recompute, "seconds": time.perf_counter() - t0,
+                                         "load": [load, os.getloadavg()[0]]})
+    write_markdown(Path(args.out), rows)
+    print(f"wrote {args.out} in {(time.perf_counter() - started) / 60:.1f} min")
 
 
 if __name__ == "__main__":
