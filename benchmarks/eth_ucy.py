@@ -45,7 +45,8 @@ def measure(backbone, scene, budget, root):
     o = m["overall"]
     multimodal = m.get("modes", 1) > 1
     return {"ade": o["min_ade_all"] if multimodal else o["ade_all"], "fde": o["min_fde_all"] if multimodal else o["fde_all"],
-            "modes": m.get("modes", 1), "test_scenes": m["count"], "seconds": time.perf_counter() - start}
+            "modes": m.get("modes", 1), "test_scenes": m["count"], "seconds": time.perf_counter() - start,
+            "epochs": epochs(backbone, budget)}
 
 
 def epochs(backbone: str, budget: str) -> str:
@@ -83,15 +84,15 @@ def write(rows: Rows, budget: str):
     seconds = [r["seconds"] for r in rows.rows.values() if "seconds" in r]
     if seconds:
         notes += ["", f"Wall time per measured row: {min(seconds):.0f}–{max(seconds):.0f} s on a shared, loaded machine."]
-    lines += report(rows, lambda r: table(r, budget), notes)
+    lines += report(rows, table, notes)
     (Path(__file__).resolve().parent / "eth_ucy.md").write_text("\n".join(lines) + "\n")
 
 
-def table(rows: dict, budget: str) -> list[str]:
+def table(rows: dict) -> list[str]:
     lines = ["| backbone | epochs | " + " | ".join(SCENES) + " | average | published (Social-GAN Table 1) |",
              "|---|---|" + "---|" * (len(SCENES) + 2)]
     for backbone in BACKBONES:
-        cells, ades, fdes = [], [], []
+        cells, ades, fdes, passes = [], [], [], set()
         for scene in SCENES:
             r = rows.get(f"{backbone}/{scene}")
             if r is None:
@@ -100,11 +101,12 @@ def table(rows: dict, budget: str) -> list[str]:
             cells.append(f"{fmt(r['ade'])} / {fmt(r['fde'])}")
             ades.append(r["ade"])
             fdes.append(r["fde"])
+            passes.add(r.get("epochs", "unrecorded"))
         if not ades:
             continue
         avg = f"{sum(ades) / len(ades):.2f} / {sum(fdes) / len(fdes):.2f}" if len(ades) == len(SCENES) else "(partial)"
         pub = PUBLISHED.get(backbone)
-        lines.append(f"| {backbone} | {epochs(backbone, budget)} | " + " | ".join(cells) + f" | {avg} | "
+        lines.append(f"| {backbone} | {' or '.join(sorted(passes))} | " + " | ".join(cells) + f" | {avg} | "
                      + (f"{pub[0]}: {pub[1]:.2f} / {pub[2]:.2f}" if pub else "–") + " |")
     return lines
 

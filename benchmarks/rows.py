@@ -8,6 +8,7 @@ current ones (``report``). From the command line:
 
     python benchmarks/rows.py stale TABLE [--match GLOB ...] [--exclude GLOB ...] --reason TEXT
     python benchmarks/rows.py backfill TABLE   # rows without a commit: the commit that stored them
+    python benchmarks/rows.py note TABLE REPORT.md   # for a script that does not call report() yet
 
 TABLE is a file name in benchmarks/results/ without ``.json``; GLOB matches row keys (fnmatch).
 """
@@ -215,6 +216,14 @@ def stale_banner(row: dict) -> str | None:
                                    f"`{s['marked_at'][:10]}`): rerun to replace.")
 
 
+def stale_reasons(stale: dict[str, dict]) -> list[str]:
+    """One line per reason and measuring commit, naming its rows."""
+    reasons: dict[str, list[str]] = {}
+    for key, r in sorted(stale.items()):
+        reasons.setdefault(f"{r['stale']['reason']}; measured at `{r['stale']['measured_at'][:10]}`", []).append(key)
+    return [f"- {reason}: {', '.join(keys)}" for reason, keys in reasons.items()]
+
+
 def report(rows: Rows, table, notes=()) -> list[str]:
     """``table(rows)`` of the current rows and the ``notes`` lines, then, apart under their own
     heading, the table of the stale rows with each reason and the commit they were measured at; then
@@ -224,13 +233,30 @@ def report(rows: Rows, table, notes=()) -> list[str]:
                                             else "No rows measured yet."]
     lines += list(notes)
     if stale:
-        reasons: dict[str, list[str]] = {}
-        for key, r in sorted(stale.items()):
-            reasons.setdefault(f"{r['stale']['reason']}; measured at `{r['stale']['measured_at'][:10]}`", []).append(key)
-        lines += ["", f"## Stale rows ({len(stale)} of {len(rows.rows)}): not current, rerun to replace", ""]
-        lines += [f"- {reason}: {', '.join(keys)}" for reason, keys in reasons.items()]
-        lines += [""] + table(stale)
+        lines += ["", f"## Stale rows ({len(stale)} of {len(rows.rows)}): not current, rerun to replace", "",
+                  *stale_reasons(stale), "", *table(stale)]
     return lines + ["", "## Where the rows were measured", "", *provenance(rows.rows)]
+
+
+NOTE = "<!-- rows.py note: {} -->"
+
+
+def note(rows: Rows, markdown: Path):
+    """Put the stale rows and where the rows come from into a report its script wrote without
+    ``report``: a banner under its title and a section at its end (both replaced on each call)."""
+    text = markdown.read_text()
+    for part in ("banner", "provenance"):
+        start, end = NOTE.format(part), NOTE.format("end " + part)
+        while start in text:
+            text = text[:text.index(start)] + text[text.index(end) + len(end):].lstrip("\n")
+    title, _, rest = text.partition("\n")
+    stale = rows.stale()
+    banner = "\n".join([f"**{len(stale)} of the {len(rows.rows)} rows of this report are stale** (its figures "
+                         "included; rerun to replace them):", "", *stale_reasons(stale)])
+    head = f"{title}\n\n{NOTE.format('banner')}\n{banner}\n{NOTE.format('end banner')}\n" if stale else title + "\n"
+    tail = "\n".join(["", NOTE.format("provenance"), "## Where the rows were measured", "", *provenance(rows.rows),
+                      NOTE.format("end provenance"), ""])
+    markdown.write_text(head + rest.rstrip("\n") + "\n" + tail)
 
 
 class Deadline:
@@ -263,11 +289,16 @@ def main(argv=None):
     stale.add_argument("--reason", required=True)
     backfill = sub.add_parser("backfill", help="record the commit that stored each row without one")
     backfill.add_argument("table")
+    annotate = sub.add_parser("note", help="add the stale rows and their provenance to a report written without report()")
+    annotate.add_argument("table")
+    annotate.add_argument("markdown", type=Path)
     args = parser.parse_args(argv)
     rows = Rows(args.table)
     if not rows.path.is_file():
         parser.error(f"no table {rows.path}")
-    if args.command == "stale":
+    if args.command == "note":
+        note(rows, args.markdown)
+    elif args.command == "stale":
         keys = rows.mark_stale(args.reason, args.match or ["*"], args.exclude)
         print(f"{rows.path.name}: {len(keys)} row(s) marked stale" + "".join(f"\n  {k}" for k in keys))
     else:
