@@ -1,0 +1,53 @@
+"""Every benchmarks/*.md a script writes from rows is exactly what that script writes from the
+stored rows: no figure in them is hand-edited, and each shows its stale rows and provenance."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+REPORTS = {  # report: the command that rewrites it from benchmarks/results/
+    "pose_gain.md": ["pose_gain.py", "--budget", "tiny", "--report-only"],
+    "eth_ucy.md": ["eth_ucy.py", "--budget", "small", "--report-only"],
+    "paper_tables.md": ["paper_tables.py", "--report-only"],
+    "speed.md": ["speed.py", "--report-only"],
+    "scale.md": ["scale.py", "--report-only"],
+}
+
+
+@pytest.mark.parametrize("report", sorted(REPORTS))
+def test_the_committed_report_is_what_its_script_writes_from_the_rows(report, tmp_path):
+    copy = tmp_path / "benchmarks"
+    shutil.copytree(BENCHMARKS, copy, ignore=shutil.ignore_patterns("__pycache__", "*.png"))
+    (copy / report).unlink()
+    script, *args = REPORTS[report]
+    subprocess.run([sys.executable, str(copy / script), *args], check=True, capture_output=True, cwd=tmp_path)
+    written = (copy / report).read_text()
+    assert written == (BENCHMARKS / report).read_text(), f"benchmarks/{report} differs from its rows: rerun {script} {' '.join(args)}"
+    assert "## Where the rows were measured" in written or "Measured on" in written
+
+
+def test_a_report_written_without_report_gets_a_stale_banner_and_provenance_once(tmp_path, monkeypatch):
+    sys.path.insert(0, str(BENCHMARKS))
+    import rows
+
+    monkeypatch.setattr(rows, "HERE", tmp_path)
+    table = rows.Rows("t")
+    table.add("a", {"ade": 1.0})
+    table.add("b", {"ade": 2.0})
+    table.mark_stale("recipes changed", match=["a"])
+    md = tmp_path / "t.md"
+    md.write_text("# Title\n\nBody with 1.00.\n")
+    rows.note(table, md)
+    once = md.read_text()
+    rows.note(table, md)
+    assert md.read_text() == once
+    title, banner, rest = once.partition("**1 of the 2 rows of this report are stale**")
+    assert title.startswith("# Title\n") and "- recipes changed; measured at" in rest.split("Body")[0]
+    assert "Body with 1.00." in rest and rest.rstrip().endswith("<!-- rows.py note: end provenance -->")
+    table.add("a", {"ade": 0.5})  # remeasured: current again, the banner goes
+    rows.note(table, md)
+    assert "stale" not in md.read_text() and md.read_text().startswith("# Title\n\nBody with 1.00.\n")
