@@ -188,8 +188,9 @@ def commit_text(row: dict) -> str:
 
 def machine_text(row: dict) -> str:
     m, threads = row.get("machine"), row.get("threads")
-    where = "machine unrecorded" if not m else (
-        f"{m['cpu']}, {m['cores']} cores, torch {m['torch']}, Python {m['python']}" + (f", GPU {m['gpu']}" if m.get("gpu") else ""))
+    parts = [] if not m else [m.get("cpu"), m.get("cores") and f"{m['cores']} cores", m.get("torch") and f"torch {m['torch']}",
+                              m.get("python") and f"Python {m['python']}", m.get("gpu") and f"GPU {m['gpu']}"]
+    where = ", ".join(p for p in parts if p) or "machine unrecorded"
     return f"{where}, torch threads {'unrecorded' if threads is None else threads}"
 
 

@@ -15,6 +15,7 @@ REPORTS = {  # report: the command that rewrites it from benchmarks/results/
     "paper_tables.md": ["paper_tables.py", "--report-only"],
     "speed.md": ["speed.py", "--report-only"],
     "scale.md": ["scale.py", "--report-only"],
+    "navigation.md": ["navigation.py", "--report-only"],
 }
 
 
