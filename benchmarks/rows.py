@@ -41,7 +41,8 @@ class Rows:
         self._added: set[str] = set()
 
     def done(self, key: str) -> bool:
-        return key in self.rows
+        """Measured and not stale (a stale row is measured again)."""
+        return key in self.rows and "stale" not in self.rows[key]
 
     def add(self, key: str, values: dict):
         self.rows[key] = {**measured_on(), **values}

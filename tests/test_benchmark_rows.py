@@ -98,12 +98,14 @@ def test_the_stale_command_marks_matching_rows_once_and_keeps_earlier_reasons(re
     assert stored["synthetic/vanilla_lstm"]["ade"] == 1.0  # the values stay
 
 
-def test_a_remeasured_row_is_current_again(results_here):
+def test_fill_measures_a_stale_row_again_and_it_is_current_again(results_here):
     table = rows.Rows("t")
     table.add("a", {"ade": 1.0})
-    table.mark_stale("recipes")
-    table.add("a", {"ade": 0.5})
-    assert rows.Rows("t").current().keys() == {"a"}
+    table.add("b", {"ade": 2.0})
+    table.mark_stale("recipes", match=["a"])
+    measured = []
+    table.fill([("a", (0.5,)), ("b", (9.0,))], lambda v: measured.append(v) or {"ade": v}, lambda _: None, minutes=10)
+    assert measured == [0.5] and rows.Rows("t").current().keys() == {"a", "b"} and rows.Rows("t").rows["a"]["ade"] == 0.5
 
 
 def test_backfill_finds_the_commit_that_first_stored_each_row_unchanged(results_here):
