@@ -30,8 +30,8 @@ REPO = HERE.parent
 SHARED_DATA = HERE.parents[1] / "shared" / "data"
 # the files a measurement depends on: a change there since HEAD makes a row's commit inexact
 CODE = (":(top)socialpose_core", ":(top)plugins", ":(top)adapters", ":(top,glob)benchmarks/*.py")
-# what Rows.add records besides the measured values (ignored when a row's history is compared)
-PROVENANCE = ("commit", "dirty", "machine", "threads", "stale", "commit_from")
+# a row's fields that say where and when it was measured, not what (ignored when its history is compared)
+PROVENANCE = ("commit", "dirty", "machine", "threads", "stale", "commit_from", "recovered_from")
 
 
 class Rows:
@@ -48,12 +48,15 @@ class Rows:
         self.rows[key] = {**measured_on(), **values}
         self._save(key)
 
-    def _save(self, *keys: str):
+    def _merge(self):
         # the file wins for every row but those this process added: rows another process added or
         # remeasured since this one read the file (two scripts filling one table) are kept
-        self._added.update(keys)
         if self.path.is_file():
             self.rows = {**json.loads(self.path.read_text()), **{k: self.rows[k] for k in self._added}}
+
+    def _save(self, *keys: str):
+        self._added.update(keys)
+        self._merge()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, suffix=".json")
         with os.fdopen(fd, "w") as f:
@@ -69,6 +72,7 @@ class Rows:
     def mark_stale(self, reason: str, match=("*",), exclude=()) -> list[str]:
         """Mark the rows whose key matches a ``match`` glob and no ``exclude`` glob stale (a row marked
         already keeps its earlier reasons); returns the keys marked."""
+        self._merge()  # mark the rows as the file holds them now
         keys = [k for k in self.rows if any(fnmatch.fnmatchcase(k, m) for m in match)
                 and not any(fnmatch.fnmatchcase(k, e) for e in exclude)]
         marked = []
@@ -87,6 +91,7 @@ class Rows:
     def backfill(self) -> list[str]:
         """Give each row without a commit the first commit whose version of this file holds the row
         with its present values (threads and provenance aside), else "unrecorded"."""
+        self._merge()
         missing = [k for k, r in self.rows.items() if "commit" not in r]
         history = git("log", "--reverse", "--follow", "--name-only", "--format=%H", "--",
                       str(self.path.relative_to(REPO))) or ""

@@ -156,3 +156,11 @@ def test_fill_measures_only_missing_rows_and_stops_at_the_time_box(results_here)
     assert measured == [1] and table.rows["new"]["v"] == 1 and written
     table.fill([("late", (2,))], lambda v: measured.append(v) or {"v": v}, written.append, minutes=-1)
     assert measured == [1] and "late" not in table.rows
+
+
+def test_marking_stale_does_not_write_back_a_copy_older_than_the_file(results_here):
+    rows.Rows("t").add("a", {"budget": "tiny"})
+    reader = rows.Rows("t")
+    rows.Rows("t").add("a", {"budget": "small"})  # remeasured after reader read the file
+    reader.mark_stale("x")
+    assert rows.Rows("t").rows["a"]["budget"] == "small" and "stale" in rows.Rows("t").rows["a"]
