@@ -31,7 +31,8 @@ SHARED_DATA = HERE.parents[1] / "shared" / "data"
 # the files a measurement depends on: a change there since HEAD makes a row's commit inexact
 CODE = (":(top)socialpose_core", ":(top)plugins", ":(top)adapters", ":(top,glob)benchmarks/*.py")
 # a row's fields that say where and when it was measured, not what (ignored when its history is compared)
-PROVENANCE = ("commit", "dirty", "machine", "threads", "stale", "commit_from", "recovered_from")
+PROVENANCE = ("commit", "dirty", "machine", "threads", "stale", "commit_from", "recovered_from", "machine_from",
+              "threads_from")
 
 
 class Rows:
@@ -214,6 +215,9 @@ def provenance(rows: dict[str, dict]) -> list[str]:
                          + (" (or code states)" if label == "commit" else " (or thread counts)") + ":")
             lines += [f"- {t}: {', '.join(keys)}" for t, keys in groups.items()]
         lines.append("")
+    if any("machine_from" in r for r in rows.values()):
+        lines += ["The machine (and, where a row lacks it, the thread count) of a row stored before rows recorded "
+                  "them is the one its report named at the commit that stored it.", ""]
     return lines[:-1]
 
 
