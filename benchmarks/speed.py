@@ -413,11 +413,7 @@ def tables(rows: dict) -> list[str]:
         t = rs.get("train_overhead")
         lines.append(f"| {rs['backbone']} | {rs['configuration']} | {'—' if t is None else f'{100 * t:+.1f} %'} | "
                      f"{100 * rs['latency_overhead']:+.1f} % |")
-    lines += ["", "### Against the reference implementations (issue 9's figures)", "",
-              "The references were measured with 2 threads on an idle machine of this kind; the ratio uses the "
-              "*best* reference figure (the top of its range) and our figure at the row's thread count.", "",
-              "| reference | reference train scenes/s | ours (same configuration) | ratio | target | "
-              "reference batch-1 ms | ours batch-1 ms |", "|---|---|---|---|---|---|---|"]
+    against = []
     for name, (ref, (lo, hi), ref_ms) in REFERENCES.items():
         mine = sorted((r["configuration"], r) for r in results.values() if r["backbone"] == name)
         if not mine:
@@ -425,9 +421,15 @@ def tables(rows: dict) -> list[str]:
         label, rs = next((m for m in mine if m[0].startswith("reference")), mine[0])
         r = rs["none"]
         ratio = r["train_scenes_s"] / hi if r["train_scenes_s"] else None
-        lines.append(f"| {ref} | {lo}–{hi} | {fmt(r['train_scenes_s'])} ({label}) | "
-                     f"{'—' if ratio is None else f'{ratio:.1f}×'} | ≥ {TARGETS[name]}× | {ref_ms} | "
-                     f"{r['latency_ms']:.1f} |")
+        against.append(f"| {ref} | {lo}–{hi} | {fmt(r['train_scenes_s'])} ({label}) | "
+                       f"{'—' if ratio is None else f'{ratio:.1f}×'} | ≥ {TARGETS[name]}× | {ref_ms} | "
+                       f"{r['latency_ms']:.1f} |")
+    if against:
+        lines += ["", "### Against the reference implementations (issue 9's figures)", "",
+                  "The references were measured with 2 threads on an idle machine of this kind; the ratio uses the "
+                  "*best* reference figure (the top of its range) and our figure at the row's thread count.", "",
+                  "| reference | reference train scenes/s | ours (same configuration) | ratio | target | "
+                  "reference batch-1 ms | ours batch-1 ms |", "|---|---|---|---|---|---|---|", *against]
     if {1, 3, "recompute"} <= memory.keys():
         from socialpose_core.engine.trainer import MMAP_THRESHOLD
 
