@@ -86,6 +86,57 @@ class Widths:
 
 
 @attrs.frozen
+class NeighbourRule:
+    """Which agents of a scene the model sees: the primary (agent 0) always, neighbours by rule.
+
+    The adapter's model applies it once, before the backbone's parts run (``socialpose_core.
+    neighbours``): the kept agents are gathered into a compact batch and the prediction is
+    scattered back, dropped agents marked ``pred_valid = False``. Both rules measure an agent by
+    its closest approach to the primary: the smallest distance over the frames where both
+    positions are known (an agent never seen with the primary is infinitely far). In training
+    the frames are the whole window, observed and future, as both references measure it; at
+    prediction only the observed frames (the future is unknown to a predictor; see
+    ``within_m_at_prediction``).
+
+    within_m: drop every neighbour whose closest approach is not below this many metres.
+        Trajnet++'s ``drop_distant`` (r = 6 m; trajnetbaselines/lstm/lstm.py:16-23, the same in
+        sgan/sgan.py:19 and vae/vae.py:18; vita-epfl/trajnetplusplusbaselines@99a6e9d): squared
+        distance over every frame of the scene, ``np.nanmin`` over frames (missing positions
+        ignored), kept when strictly below r**2; applied to training and validation scenes
+        (lstm/trainer.py:109, 188; sgan/trainer.py:118, 216), never to test scenes
+        (``LSTMPredictor.__call__``, lstm/lstm.py:285-313 keeps every agent).
+    within_m_at_prediction: also apply ``within_m`` outside training, over the observed frames
+        (off: the reference predicts with every agent).
+    nearest: keep at most this many agents, the primary included, by closest approach (ties by
+        agent order; never-seen-with-the-primary agents last). AutoBots on TrajNet++ keeps 6:
+        ``drop_distant(xy, max_num_peds=N)`` with N = 6 (roggirg/AutoBots@591ab93,
+        datasets/trajnetpp/create_data_npys.py:14-20, 75, 87;
+        dataset.py:9 reads 1 + 5 agents): squared distance over all 21
+        frames, ``np.nanmin``, ``argsort``, the first N (the primary, at distance 0, is first;
+        NaN sorts last), for training and validation scenes alike (its evaluation reads the same
+        preprocessed files). It applies at prediction too, over the observed frames.
+    """
+
+    within_m: Optional[float] = None
+    nearest: Optional[int] = None
+    within_m_at_prediction: bool = False
+
+    def __attrs_post_init__(self):
+        if self.within_m is not None and not self.within_m > 0:
+            raise ValueError(f"neighbour rule: within_m must be positive, got {self.within_m}")
+        if self.nearest is not None and self.nearest < 1:
+            raise ValueError(f"neighbour rule: nearest must be at least 1 (the primary), got {self.nearest}")
+
+    def keeps_all(self, training: bool) -> bool:
+        """True where the rule drops nobody in this mode (the model then skips selection)."""
+        within = self.within_m is not None and (training or self.within_m_at_prediction)
+        return not within and self.nearest is None
+
+
+KEEP_ALL = NeighbourRule()
+
+
+@attrs.frozen
 class NoConfig:
     """For backbones without settings."""
 
@@ -169,6 +220,10 @@ class Backbone:
     def build_model(self, widths: Widths, pose_encoder):
         """``own_fusion`` backbones only: the whole model, with the pose encoder it was given."""
         raise NotImplementedError(f"backbone {self.name} is not an own-fusion backbone")
+
+    def neighbour_rule(self) -> NeighbourRule:
+        """Which neighbours the model sees (``NeighbourRule``); every agent by default."""
+        return KEEP_ALL
 
     # -- training ---------------------------------------------------------------------------
     def loss(self, prediction, batch):

@@ -19,6 +19,8 @@ import torch
 from socialpose_core.scene import Scene, SceneError, SceneMeta
 
 POSE_KINDS = ("none", "2d", "3d")
+# the Batch fields with an agent dimension (dim 1); the others are per scene or per batch
+AGENT_FIELDS = ("obs_traj", "fut_traj", "obs_valid", "fut_valid", "agent_valid", "agent_class", "obs_pose", "pose_mask")
 
 
 @attrs.define(eq=False)
@@ -108,6 +110,20 @@ class Batch:
             if isinstance(getattr(self, f.name), torch.Tensor)
         }
         return attrs.evolve(self, meta=[self.meta[i] for i in idx], **changes)
+
+    def gather_agents(self, index: torch.Tensor, slot_valid: torch.Tensor) -> "Batch":
+        """The batch of agents ``index`` [B, M] (positions in each scene), slots where ``slot_valid``
+        [B, M] is False padded exactly as ``collate`` pads (zeros, every mask False)."""
+        rows = torch.arange(self.B, device=self.device)[:, None]
+        changes = {}
+        for name in AGENT_FIELDS:
+            x = getattr(self, name)
+            if x is None:
+                continue
+            x = x[rows, index]
+            keep = slot_valid.reshape(*slot_valid.shape, *([1] * (x.dim() - 2)))
+            changes[name] = x & keep if x.dtype == torch.bool else torch.where(keep, x, torch.zeros_like(x))
+        return attrs.evolve(self, **changes)
 
 
 def rotation_matrix(angle: torch.Tensor) -> torch.Tensor:

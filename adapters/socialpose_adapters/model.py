@@ -7,11 +7,18 @@ from torch import nn
 from socialpose_adapters.fusion import build_fusion, fusion_width
 from socialpose_adapters.widths import compute_widths, needs_projection
 from socialpose_core.features import Prediction
+from socialpose_core.neighbours import Selection, select
 from socialpose_core.pose_encoder import PoseEncoder
 
 
 class SocialPoseModel(nn.Module):
     """forward(batch) -> normalised-frame Prediction; predict(batch) -> original frame.
+
+    ``forward`` first applies the backbone's ``neighbour_rule`` (``select_neighbours``): the parts
+    run on the compact batch of the agents it keeps and the prediction comes back on every agent,
+    the dropped ones marked invalid. A backbone's own ``training_step`` that calls the parts
+    itself does the same: ``selection = model.select_neighbours(batch)``, then the parts and its
+    losses on ``selection.batch`` (the losses are the same on either batch).
 
     The component hooks (``sequence_encoder``, ``interaction_encoder``, ``decoder``) are asked
     first, so another plugin can replace one part; otherwise the backbone builds it.
@@ -62,7 +69,16 @@ class SocialPoseModel(nn.Module):
             batch.flat(batch.obs_pose), batch.flat(batch.pose_mask), batch.flat(batch.obs_valid), return_attention
         )
 
+    def select_neighbours(self, batch) -> Selection:
+        """The backbone's neighbour rule on ``batch`` in this mode (training or not)."""
+        return select(batch, self.backbone.neighbour_rule(), self.training)
+
     def forward(self, batch) -> Prediction:
+        selection = self.select_neighbours(batch)
+        return selection.scatter(self.forward_selected(selection.batch))
+
+    def forward_selected(self, batch) -> Prediction:
+        """The parts on a batch whose agents were already selected."""
         if self.backbone.kind == "own_fusion":
             return self.inner(batch)
         pose = self.encode_pose(batch)
