@@ -41,7 +41,8 @@ class Selection:
         return self.index is None
 
     def scatter(self, prediction):
-        """The prediction on the original agents; dropped agents predicted zero and invalid."""
+        """The prediction on the original agents; dropped agents invalid, predicted at zero with unit
+        scale (so a likelihood loss that masks them after computing stays finite)."""
         if self.index is None:
             return prediction
         b, m = self.index.shape
@@ -67,7 +68,8 @@ class Selection:
             traj=put(prediction.traj),
             mode_logits=logits,
             pred_valid=put(prediction.pred_valid & self.slot_valid),
-            scale=put(prediction.scale),
+            scale=None if prediction.scale is None else put(prediction.scale, prediction.scale.new_ones(
+                (b, n + 1, *prediction.scale.shape[2:]))),
             corr=put(prediction.corr),
         )
 

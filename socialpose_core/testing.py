@@ -216,6 +216,26 @@ def backbone_contract(name: str, scenes: Optional[list] = None):
                     torch.testing.assert_close(single.traj[0][ok], full.traj[i, :n][ok], atol=1e-4, rtol=1e-4)
                     torch.testing.assert_close(single.mode_logits[0][ok], full.mode_logits[i, :n][ok], atol=1e-4, rtol=1e-4)
 
+        def test_parts_see_only_the_agents_the_neighbour_rule_keeps(self, pose, data):
+            from socialpose_core.backbone import NeighbourRule
+
+            model, config = build(name, pose)
+            model.backbone.neighbour_rule = lambda: NeighbourRule(nearest=2)  # this instance only
+            first = model.inner if model.backbone.kind == "own_fusion" else model.sequence_encoder
+            seen = []
+            first.register_forward_pre_hook(lambda module, args: seen.append(args[0].N))
+            batch = self._batch(config, data)
+            assert batch.N > 2, "the contract scenes must have scenes of more than 2 agents"
+            if not get_cls().has("no_parameters"):
+                training_step(model, config, batch)
+                assert seen and max(seen) <= 2, f"training ran the parts on {max(seen)} agents; the rule keeps 2 " \
+                    "(a backbone's own training_step must run on model.select_neighbours(batch).batch)"
+            model.eval()
+            with torch.no_grad():
+                pred = model(batch)
+            assert max(seen) <= 2 and pred.traj.shape[1] == batch.N
+            assert (pred.pred_valid.sum(1) <= 2).all(), "agents the rule drops must be marked invalid"
+
     BackboneContract.__name__ = f"TestContract_{name}"
     return BackboneContract
 
