@@ -2,9 +2,11 @@
 
 ADE / FDE use the most likely mode of the primary agent (Trajnet++ convention); minADE / minFDE
 the best of the K modes; ``ade_all`` / ``fde_all`` (and their best-of-K ``min_*_all``) average
-over every predicted agent with a known future (the ETH/UCY convention as published). Col-I and Col-II follow Trajnet++: the
-primary's prediction collides with a neighbour's prediction (Col-I) or its ground truth (Col-II)
-when, with each step interpolated into two parts, their centres come within 0.2 m.
+over every predicted agent with a known future (the ETH/UCY convention as published). Col-I and
+Col-II follow Trajnet++'s evaluator: the primary's prediction collides with a neighbour's
+prediction (Col-I) or its ground truth (Col-II) when, with each step interpolated into two parts,
+their centres come within 0.2 m; neighbours first seen after the observation do not count, and a
+scene without neighbours counts as a scene without collision (0), whatever its batch.
 """
 
 from __future__ import annotations
@@ -103,39 +105,60 @@ def min_fde_all(prediction, batch):
     return _nan_where(best.sum(1) / agent_ok.sum(1).clamp_min(1), agent_ok.any(1))
 
 
-def _interpolate(traj):
-    """[..., T, 2] -> [..., (T-1)*parts + 1, 2] with each step cut into INTERPOLATION_PARTS."""
-    a, b = traj[..., :-1, :], traj[..., 1:, :]
-    w = torch.arange(INTERPOLATION_PARTS, dtype=traj.dtype, device=traj.device) / INTERPOLATION_PARTS
-    mid = a[..., None, :] + (b - a)[..., None, :] * w[:, None]  # [..., T-1, parts, 2]
-    mid = mid.flatten(-3, -2)
-    return torch.cat([mid, traj[..., -1:, :]], dim=-2)
+def _collision(primary, others, valid):
+    """1.0 per scene where the primary [B, T, 2] comes within 0.2 m of any of ``others`` [B, M, T, 2].
+
+    As trajnetplusplustools.metrics.collision (@39d56e0, metrics.py:21-50): only the steps where
+    the other is known (``valid`` [B, M, T]) are compared, consecutive ones among them (across a
+    gap too) cut into INTERPOLATION_PARTS with both ends tested; fewer than two such steps: none.
+    """
+    b, m, t = valid.shape
+    order = (~valid).to(torch.uint8).argsort(dim=-1, stable=True)  # each other's known steps first, in order
+    at = order[..., None].expand(b, m, t, 2)
+    p = primary[:, None].expand(b, m, t, 2).gather(2, at)
+    o = others.gather(2, at)
+    known = valid.gather(2, order)
+    segment = known[..., :-1] & known[..., 1:]  # [B, M, T-1]
+    w = torch.linspace(0, 1, INTERPOLATION_PARTS + 1, dtype=primary.dtype, device=primary.device)[:, None]
+
+    def points(x):  # [B, M, T-1, parts + 1, 2]
+        return x[..., :-1, None, :] + (x[..., 1:, None, :] - x[..., :-1, None, :]) * w
+
+    close = ((points(p) - points(o)).norm(dim=-1) <= COLLISION_DISTANCE).any(-1) & segment
+    return close.flatten(1).any(-1).to(primary.dtype)
 
 
-def _collision(primary, others, others_valid, primary_valid):
-    """primary [B, T, 2], others [B, M, T, 2]; a collision where both are known within 0.2 m."""
-    p, o = _interpolate(primary)[:, None], _interpolate(others)
-    both = primary_valid[:, None] & others_valid
-    ok = _interpolate(both.float()[..., None])[..., 0] > 0.999  # interpolated step between known steps
-    close = ((p - o).norm(dim=-1) <= COLLISION_DISTANCE) & ok
-    return close.any(-1).any(-1).float()
+def _neighbours_seen(batch) -> torch.Tensor:
+    """[B, N-1] real neighbours seen by the end of the observation (Trajnet++ drops the others:
+    evaluator/trajnet_evaluator.py:98, 190-193 for the ground truth, write_utils.py:32-39 before
+    prediction; trajnetplusplusbaselines@99a6e9d)."""
+    return batch.agent_valid[:, 1:] & batch.obs_valid[:, 1:].any(-1)
 
 
 def col_i(prediction, batch):
-    """Primary's prediction against neighbours' predictions (NaN for primary-only models)."""
+    """Col-I: the primary's prediction against the predicted neighbours, at every predicted step.
+
+    The neighbours are those seen by the end of the observation that the model predicts
+    (``pred_valid``): one it did not predict (a primary-only model, a neighbour rule that dropped
+    it) never counts. A scene without neighbours is 0, as Trajnet++ counts it (a scene with no
+    collision, in the denominator: trajnet_evaluator.py:121-128, evaluator_helpers.py:43-45); a
+    scene with neighbours none of which was predicted is NaN (Col-I does not apply).
+    """
     traj = prediction.most_likely()
-    neigh_ok = (prediction.pred_valid & batch.agent_valid)[:, 1:, None] & batch.fut_valid[:, 1:]
-    value = _collision(traj[:, 0], traj[:, 1:], neigh_ok, batch.fut_valid[:, 0])
-    predicts_neighbours = prediction.pred_valid[:, 1:].any(-1) | ~batch.agent_valid[:, 1:].any(-1)
-    return _nan_where(value, predicts_neighbours & (batch.N > 1))
+    seen = _neighbours_seen(batch)
+    predicted = seen & prediction.pred_valid[:, 1:]
+    steps = predicted[..., None].expand(-1, -1, batch.pred_len)
+    value = _collision(traj[:, 0], traj[:, 1:], steps)
+    return _nan_where(value, predicted.any(-1) | ~seen.any(-1))
 
 
 def col_ii(prediction, batch):
-    """Primary's prediction against neighbours' ground truth."""
+    """Col-II: the primary's prediction against the ground truth of the neighbours seen by the end
+    of the observation, at the steps where that truth is known. A scene without such neighbours
+    is 0, as in Trajnet++ (trajnet_evaluator.py:98-107)."""
     truth = batch.fut_traj_original()
-    neigh_ok = batch.agent_valid[:, 1:, None] & batch.fut_valid[:, 1:]
-    value = _collision(prediction.most_likely()[:, 0], truth[:, 1:], neigh_ok, batch.fut_valid[:, 0])
-    return _nan_where(value, torch.full_like(value, batch.N > 1, dtype=torch.bool))
+    steps = _neighbours_seen(batch)[..., None] & batch.fut_valid[:, 1:]
+    return _collision(prediction.most_likely()[:, 0], truth[:, 1:], steps)
 
 
 BUILTIN_METRICS = {

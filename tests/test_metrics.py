@@ -93,3 +93,105 @@ def test_scene_noise_is_the_same_alone_and_in_a_batch():
     assert not torch.equal(a[0], a[1]) and not torch.equal(a, scene_normal(seeds, (5, 4), salt=4))
     big = scene_normal(torch.arange(200, dtype=torch.int64), (50,))
     assert abs(float(big.mean())) < 0.05 and abs(float(big.std()) - 1) < 0.05
+
+
+def _hand_batch(tracks, valid, pred_valid=None):
+    """A batch of one scene from [N, T, 2] tracks over the whole window (identity frame)."""
+    from socialpose_core.scene import Scene, SceneMeta
+    from socialpose_core.testing import TEST_PROTOCOL
+
+    scene = Scene(traj=tracks, valid=valid, meta=SceneMeta(dataset="hand", scene_id="h", protocol=TEST_PROTOCOL))
+    batch = collate([scene])
+    future = torch.as_tensor(tracks[None, :, TEST_PROTOCOL.obs_len:], dtype=torch.float32)
+    pred = _prediction(future[:, :, None], batch)
+    if pred_valid is not None:
+        pred.pred_valid = torch.as_tensor([pred_valid])
+    return batch, pred
+
+
+def _line(y0, vx, x0=0.0):
+    import numpy as np
+
+    t = np.arange(21, dtype=np.float64)
+    return np.stack([x0 + vx * 0.4 * t, np.full(21, float(y0))], -1)
+
+
+def test_a_scene_without_neighbours_counts_the_same_alone_and_in_a_mixed_batch():
+    import numpy as np
+
+    lonely = random_scenes(30, seed=4, max_agents=3)
+    alone = [s for s in lonely if s.num_agents == 1][:1]
+    crowd = [s for s in lonely if s.num_agents == 3][:2]
+    assert alone and crowd
+    for fn in (col_i, col_ii):
+        single = collate(alone)
+        mixed = collate(crowd + alone)
+        v1 = fn(_prediction(single.fut_traj_original()[:, :, None], single), single)
+        v2 = fn(_prediction(mixed.fut_traj_original()[:, :, None], mixed), mixed)
+        assert float(v1[0]) == float(v2[-1]) == 0.0, fn.__name__  # Trajnet++: no neighbour, no collision, counted
+    del np
+
+
+def test_col_ii_drops_neighbours_first_seen_after_the_observation():
+    import numpy as np
+
+    primary, late = _line(0.0, 1.0), _line(0.0, -1.0, x0=8.0)  # meets the primary in the future
+    valid = np.ones((2, 21), bool)
+    valid[1, :9] = False  # first seen at the first predicted step
+    batch, pred = _hand_batch(np.stack([primary, late]), valid)
+    assert float(col_ii(pred, batch)[0]) == 0.0
+    valid[1, 8] = True  # seen at the last observed step: counts
+    batch, pred = _hand_batch(np.stack([primary, late]), valid)
+    assert float(col_ii(pred, batch)[0]) == 1.0
+
+
+def test_col_i_ignores_neighbours_the_model_did_not_predict():
+    import numpy as np
+
+    primary, head_on, far = _line(0.0, 1.0), _line(0.0, -1.0, x0=8.0), _line(5.0, 1.0)
+    valid = np.ones((3, 21), bool)
+    batch, pred = _hand_batch(np.stack([primary, head_on, far]), valid, pred_valid=[True, False, True])
+    assert float(col_i(pred, batch)[0]) == 0.0  # the colliding neighbour was dropped, not predicted
+    batch, pred = _hand_batch(np.stack([primary, head_on, far]), valid, pred_valid=[True, True, True])
+    assert float(col_i(pred, batch)[0]) == 1.0
+    batch, pred = _hand_batch(np.stack([primary, head_on, far]), valid, pred_valid=[True, False, False])
+    assert math.isnan(float(col_i(pred, batch)[0]))  # neighbours, none predicted: Col-I does not apply
+
+
+def test_col_i_uses_every_predicted_step_of_a_neighbour():
+    import numpy as np
+
+    primary, head_on = _line(0.0, 1.0), _line(0.0, -1.0, x0=9.6)  # meet at step 12
+    valid = np.ones((2, 21), bool)
+    valid[1, 11:] = False  # the neighbour's ground truth ends before they meet
+    batch, pred = _hand_batch(np.stack([primary, head_on]), valid)
+    # Trajnet++ compares the predicted tracks over every predicted frame (write_utils writes all 12)
+    assert float(col_i(pred, batch)[0]) == 1.0
+    assert float(col_ii(pred, batch)[0]) == 0.0  # the ground truth is not known where they meet
+
+
+def test_a_single_common_frame_is_no_collision():
+    import numpy as np
+
+    primary, other = _line(0.0, 1.0), _line(0.0, 1.0)  # the same place at every step
+    valid = np.ones((2, 21), bool)
+    valid[1, 10:] = False  # ground truth known at one future step
+    batch, pred = _hand_batch(np.stack([primary, other]), valid)
+    assert float(col_ii(pred, batch)[0]) == 0.0  # trajnetplusplustools.metrics.collision: no step to test
+    valid[1, 10] = True
+    batch, pred = _hand_batch(np.stack([primary, other]), valid)
+    assert float(col_ii(pred, batch)[0]) == 1.0
+
+
+def test_col_ii_interpolates_across_a_gap_as_trajnetpp_does():
+    import numpy as np
+
+    primary = _line(0.0, 1.0)
+    crossing = primary.copy()
+    crossing[:, 1] = 3.0
+    crossing[12], crossing[14] = [primary[12, 0], 2.0], [primary[14, 0], -2.0]  # 2 m off at both ends
+    valid = np.ones((2, 21), bool)
+    valid[1, 13] = False
+    batch, pred = _hand_batch(np.stack([primary, crossing]), valid)
+    # frames 12 and 14 are consecutive common frames; halfway, both are at the primary's step-13 place
+    assert float(col_ii(pred, batch)[0]) == 1.0
