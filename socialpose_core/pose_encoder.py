@@ -10,8 +10,12 @@ step_mask) -> Features`` (+ attention on request):
   weights give per-joint maps directly;
 - ``lstm``: an LSTM over the frame embeddings (ablation, paper Table "pose encoders").
 
-Missing keypoints arrive zero-filled (paper §IV-H) and are masked out of attention where a whole
-frame is missing.
+Missing keypoints are zero-filled, the paper's zero padding (§IV-G, "Robustness to Partial 2D
+Pose Input"): a frame with no known joint is a zero-pose token like any other (``missing_frame =
+"zero_token"``, the default), so the complete-frame occlusion experiment feeds the encoder what
+the paper's does. ``missing_frame = "masked"`` instead drops such frames from attention and from
+``final`` (the behaviour up to eca664a). Steps where the agent is not observed at
+all (``step_mask`` False) are masked in both.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from torch import nn
 from socialpose_core.features import Features
 
 POSE_ENCODER_KINDS = ("transformer", "joint_token", "lstm")
+MISSING_FRAME_MODES = ("zero_token", "masked")
 
 
 @attrs.frozen
@@ -36,10 +41,14 @@ class PoseEncoderConfig:
     heads: int = 4
     ff_mult: int = 2
     dropout: float = 0.0
+    missing_frame: str = "zero_token"  # paper §IV-G (partial 2D pose): missing joints (and whole frames) are zero padding
 
     def __attrs_post_init__(self):
         if self.kind not in POSE_ENCODER_KINDS:
             raise ValueError(f"pose encoder must be one of {', '.join(POSE_ENCODER_KINDS)}, got {self.kind!r}")
+        if self.missing_frame not in MISSING_FRAME_MODES:
+            raise ValueError(f"pose encoder missing_frame must be one of {', '.join(MISSING_FRAME_MODES)}, "
+                             f"got {self.missing_frame!r}")
         if self.d_pose % self.heads:
             raise ValueError(f"pose encoder width {self.d_pose} is not divisible by its {self.heads} heads")
 
@@ -127,8 +136,12 @@ class PoseEncoder(nn.Module):
         attention: per layer [A, heads, L, L] with L = T (transformer) or T*J (joint_token).
         """
         a, t, j, c = pose.shape
-        frame_mask = joint_mask.any(-1) & step_mask  # [A, T]
+        pose = torch.where(joint_mask[..., None], pose, torch.zeros_like(pose))  # zero padding
+        zero_tokens = self.config.missing_frame == "zero_token"
+        frame_mask = step_mask if zero_tokens else joint_mask.any(-1) & step_mask  # [A, T] frames that are tokens
         if self.config.kind == "joint_token":
+            if zero_tokens:
+                joint_mask = torch.ones_like(joint_mask)  # a missing joint is a zero token too
             return self._forward_joint_tokens(pose, joint_mask, step_mask, frame_mask, return_attention)
         x = self.embed(pose.reshape(a, t, j * c)) + self.time_encoding[:t]  # [A, T, d]
         if self.config.kind == "lstm":

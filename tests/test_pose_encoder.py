@@ -1,3 +1,4 @@
+import attrs
 import pytest
 import torch
 
@@ -15,7 +16,7 @@ def test_sinusoidal_encoding_follows_vaswani():
 @pytest.mark.parametrize("coord", [2, 3])
 def test_encoder_shapes_and_masked_frames(kind, coord):
     torch.manual_seed(0)
-    enc = PoseEncoder(17, coord, PoseEncoderConfig(kind=kind, d_pose=16, layers=1, heads=2)).eval()
+    enc = PoseEncoder(17, coord, PoseEncoderConfig(kind=kind, d_pose=16, layers=1, heads=2, missing_frame="masked")).eval()
     pose = torch.randn(4, 9, 17, coord)
     joint_mask = torch.ones(4, 9, 17, dtype=torch.bool)
     step_mask = torch.ones(4, 9, dtype=torch.bool)
@@ -27,9 +28,9 @@ def test_encoder_shapes_and_masked_frames(kind, coord):
 
 
 @pytest.mark.parametrize("kind", ["transformer", "joint_token"])
-def test_a_missing_frame_does_not_change_the_others(kind):
+def test_a_masked_missing_frame_does_not_change_the_others(kind):
     torch.manual_seed(0)
-    enc = PoseEncoder(17, 3, PoseEncoderConfig(kind=kind, d_pose=16, layers=2, heads=2)).eval()
+    enc = PoseEncoder(17, 3, PoseEncoderConfig(kind=kind, d_pose=16, layers=2, heads=2, missing_frame="masked")).eval()
     pose = torch.randn(1, 9, 17, 3)
     mask = torch.ones(1, 9, 17, dtype=torch.bool)
     mask[0, 4] = False
@@ -39,6 +40,52 @@ def test_a_missing_frame_does_not_change_the_others(kind):
     a, b = enc(pose, mask, steps), enc(other, mask, steps)
     keep = [i for i in range(9) if i != 4]
     torch.testing.assert_close(a.per_step[0, keep], b.per_step[0, keep])
+
+
+@pytest.mark.parametrize("kind", ["transformer", "joint_token", "lstm"])
+def test_a_frame_without_joints_is_a_zero_token_by_default(kind):
+    torch.manual_seed(0)
+    config = PoseEncoderConfig(kind=kind, d_pose=16, layers=2, heads=2)
+    assert config.missing_frame == "zero_token"
+    enc = PoseEncoder(17, 3, config).eval()
+    pose = torch.randn(1, 9, 17, 3)
+    mask = torch.ones(1, 9, 17, dtype=torch.bool)
+    mask[0, 4] = False  # frame 4 occluded entirely
+    mask[0, 8] = False  # and the last frame
+    garbage = pose.clone()
+    garbage[0, 4] = garbage[0, 8] = 100.0  # what sits under the mask does not matter: it is zeroed
+    zeros = pose.clone()
+    zeros[0, 4] = zeros[0, 8] = 0.0  # the paper's zero padding, every joint flagged known
+    steps = torch.ones(1, 9, dtype=torch.bool)
+    a, b, c = enc(pose, mask, steps), enc(garbage, mask, steps), enc(zeros, torch.ones_like(mask), steps)
+    torch.testing.assert_close(a.per_step, b.per_step)
+    if kind != "joint_token":  # joint tokens: a flagged-known zero joint is the same token as a missing one
+        torch.testing.assert_close(a.per_step, c.per_step)
+    assert a.mask.all() and torch.equal(a.final, a.per_step[0:1, 8])  # the occluded last frame is still a token
+    masked = PoseEncoder(17, 3, attrs.evolve(config, missing_frame="masked")).eval()
+    masked.load_state_dict(enc.state_dict())
+    m = masked(pose, mask, steps)
+    assert not m.mask[0, 4] and torch.equal(m.final, m.per_step[0:1, 7])
+    keep = [0, 1, 2, 3, 5, 6, 7]
+    if kind != "lstm":  # attention over the zero tokens changes the other frames' features
+        assert not torch.allclose(a.per_step[0, keep], m.per_step[0, keep])
+
+
+def test_unobserved_steps_stay_masked_with_zero_tokens():
+    torch.manual_seed(0)
+    enc = PoseEncoder(17, 3, PoseEncoderConfig(d_pose=16, layers=1, heads=2)).eval()
+    pose = torch.randn(1, 9, 17, 3)
+    mask = torch.ones(1, 9, 17, dtype=torch.bool)
+    steps = torch.ones(1, 9, dtype=torch.bool)
+    steps[0, :3] = False  # the agent enters at step 3
+    other = pose.clone()
+    other[0, :3] = 7.0
+    torch.testing.assert_close(enc(pose, mask, steps).per_step[0, 3:], enc(other, mask, steps).per_step[0, 3:])
+
+
+def test_an_unknown_missing_frame_mode_is_refused():
+    with pytest.raises(ValueError, match="missing_frame"):
+        PoseEncoderConfig(missing_frame="drop")
 
 
 def test_joint_token_masks_single_joints():
