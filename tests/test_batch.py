@@ -86,3 +86,33 @@ def test_scene_seed_is_stable_per_scene(scenes):
     a = collate(scenes).scene_seed
     b = collate(scenes[2:3]).scene_seed
     assert a[2] == b[0] and len(set(a.tolist())) == len(scenes)
+
+
+@pytest.mark.parametrize("pose", ["none", "2d", "3d"])
+def test_gathered_agents_are_the_batch_collate_gives_for_those_agents(scenes, pose):
+    import attrs
+
+    from socialpose_core.batch import AGENT_FIELDS
+    from socialpose_core.scene import Scene
+
+    batch = collate(scenes, pose=pose, rotate=True)
+    picks = [[0, s.num_agents - 1] if s.num_agents > 2 else [0] for s in scenes]  # the primary and the last agent
+    width = max(len(p) for p in picks)
+    index = torch.tensor([p + [batch.N - 1] * (width - len(p)) for p in picks])  # padding points at someone dropped
+    slot_valid = torch.tensor([[True] * len(p) + [False] * (width - len(p)) for p in picks])
+    gathered = batch.gather_agents(index, slot_valid)
+
+    def subset(s, idx):
+        fields = {f: getattr(s, f)[idx] for f in ("traj", "valid", "agent_class", "pose3d", "joint_valid3d",
+                                                   "pose2d", "joint_valid2d") if getattr(s, f) is not None}
+        return Scene(meta=s.meta, **fields)
+
+    expected = collate([subset(s, p) for s, p in zip(scenes, picks)], pose=pose, rotate=True)
+    for name in AGENT_FIELDS:
+        a, b = getattr(gathered, name), getattr(expected, name)
+        assert (a is None) == (b is None), name
+        if a is not None:
+            torch.testing.assert_close(a, b, msg=name)
+    for f in attrs.fields(type(batch)):
+        if f.name not in AGENT_FIELDS and torch.is_tensor(getattr(batch, f.name)):
+            assert getattr(gathered, f.name) is getattr(batch, f.name), f.name  # per-scene fields untouched
