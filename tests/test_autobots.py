@@ -73,8 +73,10 @@ def test_joint_loss_posterior_picks_the_mode_that_explains_the_scene(scenes):
     terms = joint_loss(pred, batch, model.backbone.config)
     assert all(torch.isfinite(v) for v in terms.values())
     assert terms["adefde"].item() == pytest.approx(0.0, abs=1e-6)  # the best mode is exact
-    # posterior all on mode 0 against a uniform prior: KL = log 2
-    assert terms["kl"].item() == pytest.approx(math.log(2), abs=1e-4)
+    # posterior all on mode 0 against a uniform prior: KL = log 2, times the recipe's weight 20
+    kl_weight = model.backbone.config.kl_weight
+    assert kl_weight == 20.0
+    assert terms["kl"].item() == pytest.approx(kl_weight * math.log(2), abs=1e-3)
 
 
 def test_training_lowers_the_joint_loss(scenes):
@@ -108,3 +110,62 @@ def test_recomputing_the_decoder_in_backward_gives_the_same_gradients_with_dropo
         grads.append(torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None]))
     assert grads[0].abs().max() > 0
     torch.testing.assert_close(grads[0], grads[1], rtol=0, atol=0)
+
+
+def test_predictions_are_positions_in_the_scene_frame_not_offsets(scenes):
+    """As the reference's output model: with a zero output map every agent's mean is the origin."""
+    model, config = build("autobots", "none")
+    model.eval()
+    batch = make_batch(config, scenes)
+    decoder = next(m for m in model.modules() if type(m).__name__ == "AutoBotJointDecoder")
+    with torch.no_grad():
+        decoder.output[-1].weight.zero_()
+        decoder.output[-1].bias.zero_()
+        pred = model(batch)
+    assert batch.obs_traj[:, 1:, -1].abs().sum() > 0  # neighbours away from the origin
+    assert torch.equal(pred.traj[pred.pred_valid], torch.zeros_like(pred.traj[pred.pred_valid]))
+
+
+def test_initialisation_follows_the_reference():
+    """Stacked layers start as copies of the first (nn.TransformerEncoder clones its layer); Q and P
+    are drawn with the xavier bound of the reference's [T, 1, c, 1, d] and [c, 1, 1, d] shapes."""
+    from socialpose_plugin_autobots.autobot import AutoBotJointDecoder, AutoBotsConfig, TemporalBlock
+
+    torch.manual_seed(0)
+    c = AutoBotsConfig()
+    block = TemporalBlock(c, 9)
+    a, b = (dict(layer.named_parameters()) for layer in block.layers)
+    assert all(torch.equal(a[name], b[name]) for name in a)
+    decoder = AutoBotJointDecoder(c, 128, 12)
+    t, k, d = 12, c.modes, c.hidden
+    q_bound = math.sqrt(6.0 / (k * d + t * k * d))
+    p_bound = math.sqrt(6.0 / (d + k * d))
+    assert q_bound * 0.98 < decoder.queries.abs().max() <= q_bound
+    assert p_bound * 0.95 < decoder.mode_queries.abs().max() <= p_bound
+    first, second = decoder.temporal[0]
+    assert torch.equal(first.cross_attn.kv.weight, second.cross_attn.kv.weight)
+    assert torch.equal(decoder.output[0].bias, torch.zeros(d))
+
+
+def test_the_references_mode_biases_cancel_in_the_scene_softmax(scenes):
+    """The reference's mode attention and prob_predictor have value, output and score biases; shared
+    by every mode, they leave the prior unchanged, so ours leaves them out."""
+    model, config = build("autobots", "none")
+    model.eval()
+    batch = make_batch(config, scenes)
+    decoder = next(m for m in model.modules() if type(m).__name__ == "AutoBotJointDecoder")
+    d = decoder.config.hidden
+    with torch.no_grad():
+        before = model(batch).mode_logits
+        score = torch.nn.Linear(d, 1)
+        score.weight.copy_(decoder.mode_score.weight)
+        score.bias.fill_(3.0)
+        out = torch.nn.Linear(d, d)
+        out.weight.copy_(decoder.mode_attention.out.weight)
+        out.bias.normal_()
+        kv = torch.nn.Linear(d, 2 * d)
+        kv.weight.copy_(decoder.mode_attention.kv.weight)
+        kv.bias.normal_()
+        decoder.mode_score, decoder.mode_attention.out, decoder.mode_attention.kv = score, out, kv
+        after = model(batch).mode_logits
+    torch.testing.assert_close(before, after, atol=1e-5, rtol=0)

@@ -37,22 +37,49 @@ from socialpose_core.scene import AGENT_CLASSES
 
 @attrs.frozen
 class AutoBotsConfig:
-    hidden: int = 128  # d_k, kept at 128 with and without pose (paper §IV-D)
-    heads: int = 16  # paper §IV-D
-    tx_hidden: int = 384  # feed-forward width of every Transformer layer (reference default)
-    layers: int = 2  # encoder blocks: temporal then social (paper: two layers)
-    decoder_layers: int = 2  # decoder blocks: temporal then social (paper: two layers)
-    temporal_depth: int = 2  # Transformer layers per temporal block (reference: num_layers=2)
-    modes: int = 6  # K, scene-level
-    dropout: float = 0.1  # reference default
+    """AutoBot-Joint as its authors train it on TrajNet++ (docs/backbones_attention.md, the recipe).
+
+    Sources: the paper §IV-D where it states a value; otherwise roggirg/AutoBots at
+    3a61ad9f80603f99ab1e9cc535acccf72c5d6bea, whose README.md:54 is the TrajNet++ command (K 6).
+
+    hidden 128: paper §IV-D ("fixed at 128 throughout"); README.md:54 ``--hidden-size 128``.
+    heads 16: paper §IV-D; process_args.py:34 (the command leaves the default).
+    tx_hidden 384: README.md:54 ``--tx-hidden-size 384``.
+    layers 2, decoder_layers 2: paper §IV-D; README.md:54 ``--num-encoder-layers 2 --num-decoder-layers 2``.
+    temporal_depth 2: models/autobot_joint.py:108 and :138 (``num_layers=2``); each social block is
+        one layer (:112, :141).
+    modes 6: README.md:54 ``--num-modes 6`` (process_args.py:26 defaults to 5).
+    dropout 0.1: README.md:54 ``--dropout 0.1``; attention_dropout None = the same p, as the
+        reference's nn.Transformer layers and its mode attention (models/autobot_joint.py:159).
+    likelihood laplace: utils/train_helpers.py:133 (the Gaussian line is commented out, :132).
+    entropy_weight 40, kl_weight 20: README.md:54 ``--entropy-weight 40.0 --kl-weight 20.0``
+        (process_args.py:38-39's 1 and 1 are only the argparse defaults).
+    adefde_weight 100: utils/train_helpers.py:206 (``use_FDEADE_aux_loss`` True, README.md:54).
+    min_scale 0.01: models/autobot_joint.py:57 (softplus + 0.01; correlation tanh x 0.9, :67).
+    nearest 6: the agents a scene keeps, the primary included, nearest first —
+        datasets/trajnetpp/create_data_npys.py:75 (``N = 6``), :87 and :14-20 (``drop_distant``:
+        each agent's smallest distance to the primary over the scene's frames); dataset.py:9
+        (``num_others = 5``). None keeps every agent.
+    checkpoint_decoder False: ours (memory only; the same gradients).
+    """
+
+    hidden: int = 128
+    heads: int = 16
+    tx_hidden: int = 384
+    layers: int = 2
+    decoder_layers: int = 2
+    temporal_depth: int = 2
+    modes: int = 6
+    dropout: float = 0.1
     # dropout of the attention weights; None: ``dropout``, as the reference's nn.Transformer layers.
     # 0.0 lets every attention run PyTorch's fused (flash) kernel in training too (benchmarks/speed.md)
     attention_dropout: Optional[float] = None
     likelihood: str = attrs.field(default="laplace", validator=validators.in_(("laplace", "gaussian")))
-    entropy_weight: float = 1.0
-    kl_weight: float = 1.0
-    adefde_weight: float = 100.0  # the reference's fixed factor on the best mode's ADE + FDE
-    min_scale: float = 0.01  # reference min_stdev
+    entropy_weight: float = 40.0
+    kl_weight: float = 20.0
+    adefde_weight: float = 100.0
+    min_scale: float = 0.01
+    nearest: Optional[int] = attrs.field(default=6, validator=validators.optional(validators.ge(1)))
     # recompute each decoder layer's activations in the backward pass instead of keeping them: the
     # decoder runs on B·K·N·T tokens and holds most of training's memory; about half the peak
     # memory for about 45 % more time per training step (docs/backbones_attention.md)
@@ -70,6 +97,22 @@ def attention_p(dropout: float, attention_dropout: Optional[float]) -> float:
 def never_empty(allowed: torch.Tensor) -> torch.Tensor:
     """A query row with no key to read reads all of them (its output is never used), instead of NaN."""
     return allowed | ~allowed.any(dim=-1, keepdim=True)
+
+
+def reference_init(linear: nn.Linear) -> nn.Linear:
+    """The reference's ``init_`` (models/autobot_joint.py:11-14, :51, :83): xavier-normal weights
+    with gain sqrt(2), zero bias; it covers the input, agent-type, query, output and mode-score maps."""
+    nn.init.xavier_normal_(linear.weight, gain=math.sqrt(2))
+    nn.init.zeros_(linear.bias)
+    return linear
+
+
+def copy_first(layers: nn.ModuleList) -> nn.ModuleList:
+    """Every layer of a stack starts as a copy of the first, as nn.TransformerEncoder/Decoder clone
+    the one layer they are given (models/autobot_joint.py:108, :138)."""
+    for layer in layers[1:]:
+        layer.load_state_dict(layers[0].state_dict())
+    return layers
 
 
 # The fast paths (no mask where every key is allowed, is_causal, the decoder's per-class first
@@ -128,9 +171,17 @@ class Attention(nn.Module):
         if dim % heads:
             raise ValueError(f"autobots: width {dim} is not divisible by {heads} heads")
         self.heads, self.dropout = heads, dropout
+        # nn.MultiheadAttention's in_proj split into q and (k, v); out is its out_proj
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(dim, 2 * dim, bias=bias)
         self.out = nn.Linear(dim, dim, bias=bias)
+        # started as nn.MultiheadAttention starts: one xavier-uniform [3d, d] table, zero biases
+        bound = math.sqrt(6.0 / (dim + 3 * dim))
+        for linear in (self.q, self.kv, self.out):
+            if linear is not self.out:
+                nn.init.uniform_(linear.weight, -bound, bound)
+            if linear.bias is not None:
+                nn.init.zeros_(linear.bias)
 
     def forward(self, x, context, allowed, causal: bool = False, q=None):
         """``allowed`` None: every key (``causal``: every earlier one); ``q`` the projected queries if known."""
@@ -212,7 +263,7 @@ class TemporalBlock(nn.Module):
 
     def __init__(self, c: AutoBotsConfig, obs_len: int):
         super().__init__()
-        self.layers = nn.ModuleList(encoder_layer(c) for _ in range(c.temporal_depth))
+        self.layers = copy_first(nn.ModuleList(encoder_layer(c) for _ in range(c.temporal_depth)))
         self.register_buffer("time_encoding", sinusoidal_encoding(obs_len, c.hidden), persistent=False)
 
     def forward(self, x, mask):
@@ -251,7 +302,7 @@ class AutoBotSequenceEncoder(nn.Module):
 
     def __init__(self, c: AutoBotsConfig, obs_len: int):
         super().__init__()
-        self.embed = nn.Linear(2, c.hidden)
+        self.embed = reference_init(nn.Linear(2, c.hidden))
         self.temporal = TemporalBlock(c, obs_len)
 
     def forward(self, batch, pose):
@@ -290,22 +341,30 @@ class AutoBotJointDecoder(nn.Module):
             raise ValueError(f"autobots: the decoder reads width {c.hidden}, the adapter gives {in_dim}")
         d, k = c.hidden, c.modes
         self.config = c
-        self.queries = nn.Parameter(torch.empty(pred_len, k, d))  # Q, reference [T, 1, c, 1, d]
-        nn.init.xavier_uniform_(self.queries)
-        self.agent_type = nn.Linear(len(AGENT_CLASSES), d)
-        self.query_mlp = nn.Sequential(nn.Linear(2 * d, d), nn.ReLU(), nn.Linear(d, d))
+        # Q and P (reference Appendix C.2) are drawn as the reference's [T, 1, c, 1, d] and
+        # [c, 1, 1, d] tables (xavier bounds depend on the shape), stored without the unit axes
+        self.queries = nn.Parameter(torch.empty(pred_len, k, d))
+        nn.init.xavier_uniform_(self.queries.data.view(pred_len, 1, k, 1, d))
+        self.agent_type = reference_init(nn.Linear(len(AGENT_CLASSES), d))
+        self.query_mlp = nn.Sequential(reference_init(nn.Linear(2 * d, d)), nn.ReLU(), reference_init(nn.Linear(d, d)))
         self.temporal = nn.ModuleList(
-            nn.ModuleList(DecoderLayer(d, c.heads, c.tx_hidden, c.dropout, c.attention_dropout)
-                          for _ in range(c.temporal_depth))
+            copy_first(nn.ModuleList(DecoderLayer(d, c.heads, c.tx_hidden, c.dropout, c.attention_dropout)
+                                     for _ in range(c.temporal_depth)))
             for _ in range(c.decoder_layers)
         )
         self.social = nn.ModuleList(SocialLayer(c) for _ in range(c.decoder_layers))
-        self.output = nn.Sequential(nn.Linear(d, d), nn.ReLU(), nn.Linear(d, d), nn.ReLU(), nn.Linear(d, 5))
-        self.mode_queries = nn.Parameter(torch.empty(k, d))  # P, reference Appendix C.2
-        nn.init.xavier_uniform_(self.mode_queries)
-        # value/output biases and a score bias would be shared by all modes and cancel in the softmax
+        self.output = nn.Sequential(
+            reference_init(nn.Linear(d, d)), nn.ReLU(), reference_init(nn.Linear(d, d)), nn.ReLU(),
+            reference_init(nn.Linear(d, 5)),
+        )
+        self.mode_queries = nn.Parameter(torch.empty(k, d))
+        nn.init.xavier_uniform_(self.mode_queries.data.view(k, 1, 1, d))
+        # the reference's value, output and score biases here (models/autobot_joint.py:159-160) are
+        # shared by every mode and cancel in the softmax over modes (no gradient reaches them):
+        # left out; a reference checkpoint maps onto this by dropping them (tested)
         self.mode_attention = Attention(d, c.heads, attention_p(c.dropout, c.attention_dropout), bias=False)
         self.mode_score = nn.Linear(d, 1, bias=False)
+        nn.init.xavier_normal_(self.mode_score.weight, gain=math.sqrt(2))
 
     def forward(self, features, batch, pose):
         c = self.config
@@ -345,8 +404,7 @@ class AutoBotJointDecoder(nn.Module):
             x = run(social, x.reshape(b * k, n, t, d), present, b * k, n).reshape(b, k, n, t, d)
 
         out = self.output(x).permute(0, 2, 1, 3, 4)  # [B, N, K, T, 5]
-        anchor = _last_position(batch)  # [B, N, 2]: predictions are offsets from it
-        traj = out[..., :2] + anchor[:, :, None, None]
+        traj = out[..., :2]  # positions in the scene's frame, as the reference predicts them
         scale = F.softplus(out[..., 2:4]) + c.min_scale
         corr = torch.tanh(out[..., 4]) * 0.9  # reference: for stability
 
@@ -359,11 +417,6 @@ class AutoBotJointDecoder(nn.Module):
             traj=traj, mode_logits=log_prior[:, None].expand(b, n, k), pred_valid=predicted,
             joint_modes=True, scale=scale, corr=corr,
         )
-
-
-def _last_position(batch) -> torch.Tensor:
-    """[B, N, 2] each agent's last observed position (zeros for an agent never observed)."""
-    return batch.unflat(Features.from_steps(batch.flat(batch.obs_traj), batch.flat(batch.obs_valid)).final)
 
 
 # -- the joint loss -----------------------------------------------------------------------------
@@ -434,7 +487,12 @@ class AutoBots(Backbone):
     model_width = 128  # the default; an instance follows its config's hidden width
     # the smoke model keeps the 128 width (the contract checks model_width) and shrinks the rest
     smoke_config = {"heads": 4, "tx_hidden": 64, "temporal_depth": 1, "decoder_layers": 1, "modes": 3, "dropout": 0.0}
-    train_defaults = TrainDefaults(lr=7.5e-4, lr_step=10, lr_gamma=0.5, batch_size=64, epochs=50, grad_clip=5.0)
+    # lr 7.5e-4, x0.5 every 10 epochs, batch 64: paper §IV-D (README.md:54 ``--learning-rate 0.00075
+    # --learning-rate-sched 10 20 30 40 50 --batch-size 64``, train.py:41 gamma 0.5: the reference stops
+    # decaying after epoch 50, a step decay here keeps halving); epochs 150: process_args.py:50 (the
+    # command leaves it); clip 5: process_args.py:49, train.py:313; no weight decay: train.py:39-40
+    train_defaults = TrainDefaults(lr=7.5e-4, lr_step=10, lr_gamma=0.5, batch_size=64, epochs=150,
+                                   weight_decay=0.0, grad_clip=5.0)
     description = "AutoBot-Joint: temporal + social attention, learned-query decoder, K scene-level modes"
 
     def __init__(self, config=None, **overrides):
@@ -458,4 +516,5 @@ class AutoBots(Backbone):
 
     def configure_optimizers(self, model, lr: float, weight_decay: float):
         params = [p for p in model.parameters() if p.requires_grad]
-        return [torch.optim.Adam(params, lr=lr, eps=1e-4, weight_decay=weight_decay)]  # reference adam_epsilon
+        # eps 1e-4: process_args.py:46, train.py:39-40
+        return [torch.optim.Adam(params, lr=lr, eps=1e-4, weight_decay=weight_decay)]
