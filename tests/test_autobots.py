@@ -169,3 +169,32 @@ def test_the_references_mode_biases_cancel_in_the_scene_softmax(scenes):
         decoder.mode_score, decoder.mode_attention.out, decoder.mode_attention.kv = score, out, kv
         after = model(batch).mode_logits
     torch.testing.assert_close(before, after, atol=1e-5, rtol=0)
+
+
+def test_the_scene_keeps_the_six_nearest_agents_by_default_through_the_neighbour_rule():
+    from socialpose_plugin_autobots.autobot import AutoBots
+
+    assert AutoBots().neighbour_rule().nearest == 6  # the reference's TrajNet++ scenes: 1 + 5 agents
+    assert AutoBots(nearest=None).neighbour_rule().keeps_all(training=True)
+
+
+def test_with_nearest_two_only_the_closest_neighbour_is_predicted():
+    from socialpose_core.engine.trainer import make_model
+    from socialpose_core.testing import smoke_config
+
+    scenes = random_scenes(4, seed=2, max_agents=4)
+    config = smoke_config("autobots", "none", backbone_config={**_smoke("autobots"), "nearest": 2})
+    model = make_model(config)
+    model.eval()
+    batch = make_batch(config, scenes)
+    with torch.no_grad():
+        pred = model(batch)
+    kept = pred.pred_valid.sum(1)
+    assert (kept <= 2).all() and (kept == 2).any()
+    assert pred.pred_valid[:, 0].all()
+
+
+def _smoke(name):
+    from socialpose_core.plugins import get_manager
+
+    return dict(get_manager().backbone(name).smoke_config)

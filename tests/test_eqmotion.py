@@ -112,3 +112,21 @@ def test_training_lowers_the_loss(scenes):
     with torch.no_grad():
         after = model.backbone.loss(model(batch), batch).item()
     assert after < before
+
+
+def test_only_the_primary_is_supervised_unless_supervise_all(scenes):
+    """The reference supervises the ego agent only (main_eth_diverse.py:256); --supervise_all all agents."""
+    from socialpose_plugin_eqmotion.model import EqMotionConfig
+
+    model, config = build("eqmotion", "none")
+    model.eval()
+    batch = make_batch(config, scenes)
+    with torch.no_grad():
+        pred = model(batch)
+    moved = batch.fut_traj.clone()
+    moved[:, 1:] += 3.0  # every neighbour's future far off
+    far = attrs.evolve(batch, fut_traj=moved)
+    primary, everyone = EqMotionConfig(), EqMotionConfig(supervise_all=True)
+    assert not primary.supervise_all
+    assert best_of_k_loss(pred, far, primary) == best_of_k_loss(pred, batch, primary)
+    assert best_of_k_loss(pred, far, everyone) > best_of_k_loss(pred, batch, everyone)

@@ -29,7 +29,7 @@ from attrs import validators
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from socialpose_core.backbone import Backbone, TrainDefaults
+from socialpose_core.backbone import Backbone, NeighbourRule, TrainDefaults
 from socialpose_core.features import Features, Prediction
 from socialpose_core.pose_encoder import sinusoidal_encoding
 from socialpose_core.scene import AGENT_CLASSES
@@ -501,6 +501,10 @@ class AutoBots(Backbone):
 
     def traj_width(self) -> int:
         return self.config.hidden
+
+    def neighbour_rule(self) -> NeighbourRule:
+        """The reference's TrajNet++ scenes: the ``nearest`` agents by closest approach (primary included)."""
+        return NeighbourRule(nearest=self.config.nearest)
 
     def build_sequence_encoder(self, widths, interaction=None):
         return AutoBotSequenceEncoder(self.config, widths.obs_len)

@@ -39,13 +39,31 @@ from socialpose_core.features import Features, Prediction
 
 @attrs.frozen
 class EqMotionConfig:
-    hidden: int = 64  # invariant node features (reference nf)
-    channels: int = 64  # equivariant coordinate channels (reference channels; 128 on zara1)
-    feature_layers: int = 3  # reference n_layers=4 gives n_layers - 1 feature-learning layers
-    modes: int = 20  # prediction heads (reference: 20)
-    categories: int = 4  # interaction categories of the reasoning module (reference)
-    tau: float = 1.0  # softmax temperature of the interaction categories
+    """EqMotion's pedestrian recipe (docs/backbones_attention.md): MediaBrain-SJTU/EqMotion at
+    5aec2e0b61c511fa93a24138dd90da59a089084b, its ETH/UCY code (README.md:105 the command,
+    ``python main_eth_diverse.py --subset NAME``). The paper §IV-D states none of these values.
+
+    hidden 64: main_eth_diverse.py:41 (``--nf``), half speed and half turning-angle embeddings
+        (eth_ucy/model_t.py:15-16, :146-148).
+    channels 64: main_eth_diverse.py:106-109 (128 on zara1 only).
+    feature_layers 3: main_eth_diverse.py:47 (``--n_layers 4``) -> n_layers - 1 layers (model_t.py:56).
+    modes 20: model_t.py:59-62 (20 heads).
+    categories 4, tau 1: model_t.py:26-28.
+    loss ade: main_eth_diverse.py:254-256 (the minimum over heads of the mean L2 distance);
+        "mse" squares it. The paper's "original loss implementations" (§IV-D).
+    supervise_all False: main_eth_diverse.py:77, :250-256 (without ``--supervise_all``, which the
+        command leaves out, only the ego agent is supervised).
+    score_weight 1: ours (the reference has no mode scores; see the docs).
+    """
+
+    hidden: int = 64
+    channels: int = 64
+    feature_layers: int = 3
+    modes: int = 20
+    categories: int = 4
+    tau: float = 1.0
     loss: str = attrs.field(default="ade", validator=validators.in_(("ade", "mse")))
+    supervise_all: bool = False
     score_weight: float = 1.0  # weight of the mode-score cross-entropy
 
     def __attrs_post_init__(self):
@@ -333,7 +351,10 @@ class PredictionHeads(nn.Module):
 
 def best_of_k_loss(pred: Prediction, batch, config: EqMotionConfig) -> torch.Tensor:
     """EqMotion's minimum over heads of each agent's average error, plus the mode-score cross-entropy."""
-    mask = (batch.fut_valid & pred.pred_valid[..., None] & batch.agent_valid[..., None]).float()  # [B, N, T]
+    supervised = pred.pred_valid & batch.agent_valid  # [B, N]
+    if not config.supervise_all:  # the reference's default: the ego (primary) agent only
+        supervised = supervised & (torch.arange(batch.N, device=supervised.device) == 0)
+    mask = (batch.fut_valid & supervised[..., None]).float()  # [B, N, T]
     diff = pred.traj - batch.fut_traj[:, :, None]
     err = diff.norm(dim=-1) if config.loss == "ade" else (diff**2).sum(-1)  # [B, N, K, T]
     steps = mask.sum(-1)  # [B, N]
@@ -357,7 +378,12 @@ class EqMotion(Backbone):
     model_width = 64
     # the smoke model keeps the hidden width (the contract checks model_width) and shrinks the rest
     smoke_config = {"channels": 8, "feature_layers": 1, "modes": 3}
-    train_defaults = TrainDefaults(lr=1e-3, lr_step=10, lr_gamma=0.5, batch_size=100, epochs=60)
+    # lr 1e-3: main_eth_diverse.py:111-114 (5e-4 on hotel only; the --lr default is overwritten);
+    # batch 100: :17; 60 epochs: :19; a constant rate: the decay (x0.8 every 2 epochs, :37-39,
+    # :182-184) runs only with --apply_decay, which README.md:105 leaves out; weight decay 1e-12:
+    # :61, :158; no gradient clipping: :258-260
+    train_defaults = TrainDefaults(lr=1e-3, lr_step=10, lr_gamma=1.0, batch_size=100, epochs=60,
+                                   weight_decay=1e-12, grad_clip=None)
     description = "EqMotion: equivariant feature learning with interaction reasoning and K prediction heads"
 
     def __init__(self, config=None, **overrides):

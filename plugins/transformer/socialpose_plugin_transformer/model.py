@@ -32,12 +32,23 @@ from socialpose_core.pose_encoder import sinusoidal_encoding
 
 @attrs.frozen
 class TrajectoryTransformerConfig:
-    d_model: int = 512  # reference (Giuliari et al.: emb_size 512)
-    layers: int = 6  # encoder and decoder layers each (reference)
-    heads: int = 8  # reference
-    ff: int = 2048  # reference d_ff
-    dropout: float = 0.1  # reference
-    velocity_scale: float = 1.0  # velocities (units per second) are divided by it
+    """The Trajectory Transformer's recipe (docs/backbones_attention.md). The paper §IV-D states only
+    its loss (MSE, "the standard MSE loss for the remaining methods"); everything else is
+    FGiuliari/Trajectory-Transformer at baec1a1fe33f3c04bacb7ba563ae9cdac110d049.
+
+    d_model 512: train_individualTF.py:28 (``--emb_size``). layers 6: :30. heads 8: :29.
+    ff 2048: :110 (``d_ff=2048``). dropout 0.1: :31 (the attention's own dropout is 0.1 too,
+    individual_TF.py:26 -> transformer/multihead_attention.py:10).
+    velocity_scale 1.0: ours; the reference standardises velocities by the training set's mean and
+        std (train_individualTF.py:127-138), which a model built before the data cannot know.
+    """
+
+    d_model: int = 512
+    layers: int = 6
+    heads: int = 8
+    ff: int = 2048
+    dropout: float = 0.1
+    velocity_scale: float = 1.0
 
 
 def never_empty(allowed: torch.Tensor) -> torch.Tensor:
@@ -103,6 +114,14 @@ class DecoderLayer(nn.Module):
         return x + self.drop(self.ff(self.norm3(x)))
 
 
+def reference_init(module: nn.Module) -> nn.Module:
+    """Every weight of more than one dimension xavier-uniform, as the reference (individual_TF.py:41-43)."""
+    for p in module.parameters():
+        if p.dim() > 1:
+            nn.init.xavier_uniform_(p)
+    return module
+
+
 def velocity_mask(batch) -> torch.Tensor:
     """[A, T_obs] steps with a known displacement (the step and the one before it observed)."""
     valid = batch.flat(batch.obs_valid)
@@ -120,6 +139,7 @@ class VelocityEncoder(nn.Module):
         self.layers = nn.ModuleList(EncoderLayer(c) for _ in range(c.layers))
         self.norm = nn.LayerNorm(c.d_model)
         self.drop = nn.Dropout(c.dropout)
+        reference_init(self)
 
     def forward(self, batch, pose):
         c = self.config
@@ -146,6 +166,7 @@ class QueryDecoder(nn.Module):
         self.layers = nn.ModuleList(DecoderLayer(c) for _ in range(c.layers))
         self.norm = nn.LayerNorm(c.d_model)
         self.out = nn.Linear(c.d_model, 2)
+        reference_init(self)
 
     def forward(self, features, batch, pose):
         c = self.config
@@ -170,8 +191,13 @@ class TrajectoryTransformer(Backbone):
     kind = "staged"
     Config = TrajectoryTransformerConfig
     smoke_config = {"d_model": 32, "layers": 1, "heads": 2, "ff": 64, "dropout": 0.0}
-    # the reference trains with the Noam schedule (peak about 5e-4 for d_model 512); a step decay here
-    train_defaults = TrainDefaults(lr=5e-4, lr_step=10, lr_gamma=0.5, batch_size=70, epochs=50)  # reference batch 70
+    # batch 100, 240 epochs: README.md:32, the authors' command (train_individualTF.py:35-36's 1500
+    # and 70 are the argparse defaults); no gradient clipping, no weight decay: train_individualTF.py:
+    # 120-121, 168-169. The reference's Noam schedule (warm-up over 10 epochs, :43 and :120, factor 1,
+    # peak d^-0.5 (10 epochs' steps)^-0.5, 8e-4 at 300 steps an epoch) is a per-step rate the engine's
+    # per-epoch step decay cannot express: lr 5e-4 halved every 10 epochs here (a deliberate difference)
+    train_defaults = TrainDefaults(lr=5e-4, lr_step=10, lr_gamma=0.5, batch_size=100, epochs=240,
+                                   weight_decay=0.0, grad_clip=None)
     description = "Trajectory Transformer: encoder-decoder Transformer on velocities, no interaction"
 
     def traj_width(self) -> int:
@@ -182,3 +208,8 @@ class TrajectoryTransformer(Backbone):
 
     def build_decoder(self, widths, interaction=None):
         return QueryDecoder(self.config, widths.interaction, widths.obs_len, widths.pred_len)
+
+    def configure_optimizers(self, model, lr: float, weight_decay: float):
+        params = [p for p in model.parameters() if p.requires_grad]
+        # betas (0.9, 0.98), eps 1e-9: train_individualTF.py:121
+        return [torch.optim.Adam(params, lr=lr, betas=(0.9, 0.98), eps=1e-9, weight_decay=weight_decay)]
