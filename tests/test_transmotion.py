@@ -65,3 +65,50 @@ def test_token_masking_happens_only_in_training(scenes):
     model.eval()
     with torch.no_grad():
         assert torch.equal(model(batch).traj, model(batch).traj)
+
+
+def test_a_joint_enters_as_its_motion_since_its_last_observed_frame():
+    """The reference's input (dataset_jta.py:33): each joint minus itself at the last observed frame;
+    in 3D the body's displacement is part of it, a joint missing there takes its last known frame."""
+    from socialpose_plugin_transmotion.model import relative_to_last_frame
+
+    b, n, t, j = 1, 2, 4, 3
+    local = torch.randn(b, n, t, j, 3)
+    traj = torch.randn(b, n, t, 2)
+    valid = torch.ones(b, n, t, j, dtype=torch.bool)
+    valid[0, 1, 3, 2] = False  # agent 1's joint 2 missing at the last frame: its last known is frame 2
+    rel = relative_to_last_frame(local, valid, traj)
+    expected = local - local[:, :, 3:]
+    expected[..., :2] += traj[:, :, :, None] - traj[:, :, 3:, None]
+    torch.testing.assert_close(rel[0, 0], expected[0, 0])
+    want = local[0, 1, :, 2] - local[0, 1, 2, 2]
+    want[:, :2] += traj[0, 1] - traj[0, 1, 2]
+    torch.testing.assert_close(rel[0, 1, :3, 2], want[:3])
+    assert (rel[0, 1, 3, 2] == 0).all()  # unknown: zero, and masked in the model
+    flat = relative_to_last_frame(local[..., :2], valid, traj)  # 2D pixels: no ground-plane motion to add
+    torch.testing.assert_close(flat[0, 0], (local - local[:, :, 3:])[0, 0, ..., :2])
+
+
+def test_encodings_are_unit_bounded_and_split_frame_and_agent_channels():
+    """nn.Embedding(max_norm=True) as the reference: every row read has norm <= 1; the frame
+    encoding sits on the even channels and the agent encoding on the odd ones (model_jta.py:75-76)."""
+    model, config = build("social_transmotion", "3d")
+    model.eval()
+    batch = make_batch(config, random_scenes(2, seed=1))
+    with torch.no_grad():
+        model(batch)
+    inner = next(m for m in model.modules() if type(m).__name__ == "SocialTransmotionModel")
+    frames = inner.obs_len + inner.pred_len
+    assert (inner.frame_encoding.weight[:frames].norm(dim=-1) <= 1 + 1e-5).all()
+    assert (inner.pose_encoding.weight.norm(dim=-1) <= 1 + 1e-5).all()
+    d = inner.config.hidden
+    with torch.no_grad():
+        inner.agent_encoding.weight.zero_()
+        inner.traj_embed.weight.zero_()
+        inner.traj_embed.bias.zero_()
+        seen = []
+        inner.cmt.register_forward_pre_hook(lambda m, args: seen.append(args[0][:, :frames]))
+        inner(batch)
+    traj_tokens = seen[0]  # [B*N, F, d]: the trajectory tokens are the frame and agent encodings only
+    assert d % 2 == 0 and torch.equal(traj_tokens[..., 1::2], torch.zeros_like(traj_tokens[..., 1::2]))
+    torch.testing.assert_close(traj_tokens[0, :, 0::2], inner.frame_encoding.weight[:frames])

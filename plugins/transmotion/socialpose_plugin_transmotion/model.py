@@ -5,9 +5,11 @@ vector to the trajectory representation (embedding-wise, Social-Pose), every fra
 every joint of every observed frame is a token of its own.
 
     tokens      one trajectory token per frame (T_obs observed + T_pred future frames, the
-                future ones holding the last observed position) = Linear(x, y) + frame + agent
-                encodings; with pose one token per joint per observed frame = Linear(joint) +
-                joint + frame encodings
+                future ones holding the last observed position) = Linear(x, y) + a frame encoding
+                on the even channels and an agent encoding on the odd ones; with pose one token
+                per joint per observed frame = Linear(joint) + a learned encoding of its
+                (frame, joint) index. A joint enters as its displacement from the same joint at
+                its last observed frame, as the reference's data pipeline gives it
     CMT         cross-modality Transformer over each agent's tokens (+ residual)
     ST          social Transformer over the trajectory tokens of all the scene's agents (+ residual)
     output      Linear(d, 2) on the primary's future trajectory tokens
@@ -25,6 +27,7 @@ from __future__ import annotations
 import attrs
 import torch
 import torch.nn.functional as F
+from attrs import validators
 from torch import nn
 
 from socialpose_core.backbone import Backbone, TrainDefaults
@@ -33,17 +36,37 @@ from socialpose_core.features import Features, Prediction
 
 @attrs.frozen
 class SocialTransmotionConfig:
-    hidden: int = 128  # reference JTA config dim_hidden
-    heads: int = 4  # reference
-    ff: int = 1024  # reference dim_feedforward
-    cmt_layers: int = 6  # reference num_layers_local
-    st_layers: int = 3  # reference num_layers_global
-    dropout: float = 0.1  # reference
-    output_scale: float = 1.0  # reference: out = former(x) * output_scale + x
-    max_agents: int = 256  # rows of the learned agent encodings (later agents share the last row)
-    traj_mask_ratio: float = 0.1  # training: observed trajectory tokens dropped
-    joint_mask_ratio: float = 0.1  # training: joint tokens dropped
-    modality_mask_ratio: float = 0.3  # training: an agent's whole pose dropped
+    """Social-Transmotion's JTA recipe (docs/backbones_attention.md): vita-epfl/social-transmotion at
+    e2c4a33c7803289d211e2d8c79898b12cf4d1e13, configs/jta_all_visual_cues.yaml (the config its
+    README trains JTA with), model_jta.py, dataset_jta.py. The paper §IV-D states only the loss.
+
+    hidden 128: yaml:24 (``dim_hidden``). heads 4: yaml:23. ff 1024: yaml:25.
+    cmt_layers 6: yaml:21 (``num_layers_local``). st_layers 3: yaml:22 (``num_layers_global``).
+    dropout 0.1: model_jta.py:139 (create_model, :304-314, passes none; every encoding drops too).
+    output_scale 1: yaml:29 (out = former(x) * scale + x, model_jta.py:279, :285).
+    max_agents 1000: model_jta.py:67 (the agent encoding's rows; later agents share the last).
+    traj_mask_ratio 0.1, joint_mask_ratio 0.1, modality_mask_ratio 0.3: model_jta.py:203-205,
+        the values its comments give "for training" (the released file holds 0.0, its test setting).
+    pose_input last_frame: dataset_jta.py:33 (every visual cue minus the same cue at the last
+        observed frame); "local" feeds the pelvis-relative pose as it is (Social-Pose's input).
+    """
+
+    hidden: int = 128
+    heads: int = 4
+    ff: int = 1024
+    cmt_layers: int = 6
+    st_layers: int = 3
+    dropout: float = 0.1
+    output_scale: float = 1.0
+    max_agents: int = 1000
+    traj_mask_ratio: float = 0.1
+    joint_mask_ratio: float = 0.1
+    modality_mask_ratio: float = 0.3
+    pose_input: str = attrs.field(default="last_frame", validator=validators.in_(("last_frame", "local")))
+
+    def __attrs_post_init__(self):
+        if self.hidden % 2:
+            raise ValueError(f"social_transmotion: hidden must be even (frame and agent halves), got {self.hidden}")
 
 
 def never_empty(allowed: torch.Tensor) -> torch.Tensor:
@@ -57,8 +80,11 @@ class Attention(nn.Module):
         if dim % heads:
             raise ValueError(f"social_transmotion: width {dim} is not divisible by {heads} heads")
         self.heads, self.dropout = heads, dropout
-        self.qkv = nn.Linear(dim, 3 * dim)
+        self.qkv = nn.Linear(dim, 3 * dim)  # nn.MultiheadAttention's in_proj; out its out_proj
         self.out = nn.Linear(dim, dim)
+        nn.init.xavier_uniform_(self.qkv.weight)  # as nn.MultiheadAttention starts
+        nn.init.zeros_(self.qkv.bias)
+        nn.init.zeros_(self.out.bias)
 
     def forward(self, x, allowed):
         b, length, d = x.shape
@@ -90,6 +116,8 @@ class Former(nn.Module):
     def __init__(self, c: SocialTransmotionConfig, layers: int):
         super().__init__()
         self.layers = nn.ModuleList(EncoderLayer(c) for _ in range(layers))
+        for layer in self.layers[1:]:  # nn.TransformerEncoder clones the one layer it is given
+            layer.load_state_dict(self.layers[0].state_dict())
         self.scale = c.output_scale
 
     def forward(self, x, mask):
@@ -98,6 +126,24 @@ class Former(nn.Module):
         for layer in self.layers:
             y = layer(y, allowed)
         return y * self.scale + x
+
+
+def relative_to_last_frame(pose: torch.Tensor, valid: torch.Tensor, traj: torch.Tensor) -> torch.Tensor:
+    """[B, N, T, J, C]: each joint minus the same joint at its last observed frame (the reference's
+    input, dataset_jta.py:33), in the scene's frame: for 3D pose (horizontal axes in the scene's
+    axes) the body's displacement is added, so it is the joint's own motion, as the reference's
+    absolute joints give it; 2D pixel pose has no ground-plane position to add (its offsets
+    within the image only). ``valid`` [B, N, T, J] the known joints; others are left to the masks."""
+    t = pose.shape[2]
+    steps = torch.arange(t, device=pose.device)[:, None]  # [T, 1]
+    last = torch.where(valid, steps, torch.full_like(steps, -1)).amax(dim=2).clamp_min(0)  # [B, N, J]
+    ref = pose.gather(2, last[:, :, None, :, None].expand(-1, -1, 1, -1, pose.shape[-1]))  # [B, N, 1, J, C]
+    rel = pose - ref
+    if pose.shape[-1] == 3:
+        body = traj.gather(2, last[..., None].expand(-1, -1, -1, 2))  # [B, N, J, 2] the pelvis there
+        move = traj[:, :, :, None, :] - body[:, :, None]  # [B, N, T, J, 2]
+        rel = torch.cat([rel[..., :2] + move, rel[..., 2:]], dim=-1)
+    return torch.where(valid[..., None], rel, torch.zeros_like(rel))
 
 
 class SocialTransmotionModel(nn.Module):
@@ -110,12 +156,14 @@ class SocialTransmotionModel(nn.Module):
         self.num_joints, self.coord_dim = num_joints, coord_dim
         d = c.hidden
         self.traj_embed = nn.Linear(2, d)
-        self.frame_encoding = nn.Parameter(torch.randn(obs_len + pred_len, d) * 0.02)  # learned, as the reference
-        self.agent_encoding = nn.Parameter(torch.randn(c.max_agents, d) * 0.02)
+        # learned encodings as the reference's nn.Embedding(max_norm=True): each row read is
+        # renormalised to norm <= 1 (model_jta.py:61-79 frame and agent halves, :109-122 pose)
+        self.frame_encoding = nn.Embedding(obs_len + pred_len, d // 2, max_norm=1.0)
+        self.agent_encoding = nn.Embedding(c.max_agents, d // 2, max_norm=1.0)
         if num_joints:
             self.pose_embed = nn.Linear(coord_dim, d)
-            self.joint_encoding = nn.Parameter(torch.randn(num_joints, d) * 0.02)
-            self.pose_frame_encoding = nn.Parameter(torch.randn(obs_len, d) * 0.02)
+            self.pose_encoding = nn.Embedding(obs_len * num_joints, d, max_norm=1.0)  # per (frame, joint)
+        self.drop = nn.Dropout(c.dropout)
         self.cmt = Former(c, c.cmt_layers)
         self.st = Former(c, c.st_layers)
         self.out = nn.Linear(d, 2)
@@ -145,7 +193,11 @@ class SocialTransmotionModel(nn.Module):
         future = batch.agent_valid[..., None].expand(b, n, t_pred)
         traj_ok = torch.cat([self._drop(observed, c.traj_mask_ratio), future], dim=2)  # [B, N, F]
         agent_ids = torch.arange(n, device=positions.device).clamp(max=c.max_agents - 1)
-        tokens = self.traj_embed(positions) + self.frame_encoding + self.agent_encoding[agent_ids][:, None]
+        frame = self.frame_encoding(torch.arange(frames, device=positions.device))  # [F, d/2]
+        agent = self.agent_encoding(agent_ids)  # [N, d/2]
+        encoding = torch.stack([frame[None].expand(n, frames, d // 2),
+                                agent[:, None].expand(n, frames, d // 2)], dim=-1).reshape(n, frames, d)
+        tokens = self.drop(self.traj_embed(positions) + encoding)  # even channels frame, odd agent
         ok = traj_ok
         if self.reads_pose:
             if batch.obs_pose is None:
@@ -155,10 +207,14 @@ class SocialTransmotionModel(nn.Module):
                 raise ValueError(f"social_transmotion was built for {self.num_joints} joints of {self.coord_dim}D pose, "
                                  f"the batch has {j} of {batch.obs_pose.shape[4]}D")
             joint_ok = batch.pose_mask & observed[..., None]  # [B, N, T_obs, J]
+            pose = batch.obs_pose
+            if c.pose_input == "last_frame":
+                pose = relative_to_last_frame(pose, joint_ok, batch.obs_traj)
             joint_ok = self._drop(joint_ok, c.joint_mask_ratio)
             joint_ok = self._drop(joint_ok, c.modality_mask_ratio, shape=(b, n, 1, 1))
-            pose = self.pose_embed(batch.obs_pose) + self.joint_encoding + self.pose_frame_encoding[:, None]
-            tokens = torch.cat([tokens, pose.reshape(b, n, t_obs * j, d)], dim=2)
+            index = torch.arange(t_obs * j, device=pose.device)  # frame * J + joint
+            pose = self.drop(self.pose_embed(pose).reshape(b, n, t_obs * j, d) + self.pose_encoding(index))
+            tokens = torch.cat([tokens, pose], dim=2)
             ok = torch.cat([traj_ok, joint_ok.reshape(b, n, t_obs * j)], dim=2)
 
         # cross-modality Transformer: each agent's own tokens
@@ -180,8 +236,11 @@ class SocialTransmotion(Backbone):
     capabilities = frozenset({"own_fusion", "primary_only"})
     Config = SocialTransmotionConfig
     smoke_config = {"hidden": 32, "heads": 2, "ff": 64, "cmt_layers": 1, "st_layers": 1, "dropout": 0.0}
-    # reference: Adam lr 1e-4, x0.1 at 4/5 of 50 epochs, clip 1.0; batch 32 here instead of 4 (throughput)
-    train_defaults = TrainDefaults(lr=1e-4, lr_step=40, lr_gamma=0.1, batch_size=32, epochs=50, grad_clip=1.0)
+    # batch 4: yaml:3; 50 epochs: yaml:4; Adam (default betas) lr 1e-4: yaml:8, train_jta.py:132;
+    # x0.1 from epoch 40 (= 4/5 of 50): yaml:9-10, train_jta.py:70-72; clip 1.0: yaml:14,
+    # train_jta.py:194; no weight decay: train_jta.py:132
+    train_defaults = TrainDefaults(lr=1e-4, lr_step=40, lr_gamma=0.1, batch_size=4, epochs=50,
+                                   weight_decay=0.0, grad_clip=1.0)
     description = "Social-Transmotion: trajectory and per-joint pose tokens, cross-modality + social Transformers"
 
     def traj_width(self) -> int:
