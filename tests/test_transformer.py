@@ -68,3 +68,55 @@ def test_training_lowers_the_mse(scenes):
     with torch.no_grad():
         after = model.backbone.loss(model(batch), batch).item()
     assert after < before
+
+
+def test_teacher_forcing_on_its_own_rollout_gives_the_rollout(scenes):
+    """Autoregressive as the reference: fed its own outputs, the teacher-forced pass of training
+    predicts exactly what the step-by-step rollout of evaluation predicted (smoke: no dropout)."""
+    model, config = build("trajectory_transformer", "none")
+    assert model.backbone.config.decoding == "autoregressive"
+    batch = make_batch(config, scenes)
+    model.eval()
+    with torch.no_grad():
+        rollout = model(batch).traj[:, :, 0]  # [B, N, T, 2]
+    own = attrs.evolve(batch, fut_traj=rollout, fut_valid=torch.ones_like(batch.fut_valid))
+    model.train()
+    with torch.no_grad():
+        forced = model(own).traj[:, :, 0]
+    valid = model(own).pred_valid
+    torch.testing.assert_close(forced[valid], rollout[valid], atol=1e-4, rtol=1e-4)
+
+
+def test_a_teacher_forced_step_reads_only_earlier_steps(scenes):
+    model, config = build("trajectory_transformer", "none")
+    batch = make_batch(config, scenes)
+    model.train()
+    k = 5
+    moved = batch.fut_traj.clone()
+    moved[:, :, k:] += 1.0
+    with torch.no_grad():
+        a = model(batch).traj[:, :, 0]
+        b = model(attrs.evolve(batch, fut_traj=moved)).traj[:, :, 0]
+    valid = model(batch).pred_valid
+    assert torch.equal(a[valid][:, : k + 1], b[valid][:, : k + 1])  # step k reads the truth up to k - 1
+    assert not torch.allclose(a[valid][:, k + 1:], b[valid][:, k + 1:])
+
+
+def test_queries_decoding_is_the_one_pass_option(scenes):
+    from socialpose_core.testing import smoke_config
+    from socialpose_core.engine.trainer import make_model
+
+    config = smoke_config("trajectory_transformer", "none",
+                          backbone_config={**model_smoke(), "decoding": "queries"})
+    model = make_model(config)
+    model.eval()
+    with torch.no_grad():
+        pred = model(make_batch(config, scenes))
+    assert hasattr(model.decoder, "queries") and not hasattr(model.decoder, "step_embed")
+    assert torch.isfinite(pred.traj[pred.pred_valid]).all()
+
+
+def model_smoke():
+    from socialpose_core.plugins import get_manager
+
+    return dict(get_manager().backbone("trajectory_transformer").smoke_config)

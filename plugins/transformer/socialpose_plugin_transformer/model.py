@@ -5,15 +5,17 @@ Staged and interaction-free: each agent is encoded and decoded on its own.
     sequence encoder   observed velocities / velocity_scale -> Linear * sqrt(d) + sinusoidal time
                        encoding -> pre-norm Transformer encoder            H_traj [A, T_obs, d]
     interaction        identity (the fused H_traj ⊕ H_pose per step *is* the decoder's memory)
-    decoder            one learned query per future step + time encoding -> pre-norm Transformer
-                       decoder (self-attention over the future steps, cross-attention to the
-                       memory) -> velocities -> positions by summation
+    decoder            autoregressive, as the reference: a start token, then each step's velocity
+                       -> Linear * sqrt(d) + time encoding -> pre-norm Transformer decoder (causal
+                       self-attention, cross-attention to the memory) -> the next velocity;
+                       teacher-forced in training, its own outputs fed back in evaluation;
+                       positions by summation from the last observed one
 
-Decoding is non-autoregressive (all future steps at once from learned queries, as in DETR-style
-decoders) where the reference decodes autoregressively from a start token at test time: one
-decoder pass instead of T_pred, no exposure bias, the same model in training and evaluation.
-Velocities are per second divided by ``velocity_scale`` (the reference standardises by the
-training set's mean and std, which a model built before the data cannot know). Loss: MSE.
+``decoding="queries"`` decodes every step in one pass from learned per-step queries instead (one
+decoder pass instead of T_pred, no exposure bias). Velocities are per second divided by
+``velocity_scale`` (the reference standardises by the training set's mean and std, which a model
+built before the data cannot know). Loss: MSE (paper §IV-D); teacher-forced, each step's position
+is predicted from the true previous one, so it is the reference's per-step velocity error squared.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ class TrajectoryTransformerConfig:
     individual_TF.py:26 -> transformer/multihead_attention.py:10).
     velocity_scale 1.0: ours; the reference standardises velocities by the training set's mean and
         std (train_individualTF.py:127-138), which a model built before the data cannot know.
+    decoding autoregressive: train_individualTF.py:150-164 (teacher forcing from the start token
+        [0, 0, 1]), :194-203 (its outputs fed back one step at a time); "queries" is ours.
     """
 
     d_model: int = 512
@@ -49,6 +53,7 @@ class TrajectoryTransformerConfig:
     ff: int = 2048
     dropout: float = 0.1
     velocity_scale: float = 1.0
+    decoding: str = attrs.field(default="autoregressive", validator=attrs.validators.in_(("autoregressive", "queries")))
 
 
 def never_empty(allowed: torch.Tensor) -> torch.Tensor:
@@ -68,13 +73,14 @@ class Attention(nn.Module):
         self.kv = nn.Linear(dim, 2 * dim)
         self.out = nn.Linear(dim, dim)
 
-    def forward(self, x, context, allowed=None):
+    def forward(self, x, context, allowed=None, causal: bool = False):
         b, lq, d = x.shape
         lk, h = context.shape[1], self.heads
         q = self.q(x).view(b, lq, h, d // h).transpose(1, 2)
         k, v = self.kv(context).view(b, lk, 2, h, d // h).permute(2, 0, 3, 1, 4)
         mask = None if allowed is None else allowed[:, None]
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0,
+                                           is_causal=causal)
         return self.out(y.transpose(1, 2).reshape(b, lq, d))
 
 
@@ -107,9 +113,9 @@ class DecoderLayer(nn.Module):
         self.ff = feed_forward(c)
         self.drop = nn.Dropout(c.dropout)
 
-    def forward(self, x, memory, memory_allowed):
+    def forward(self, x, memory, memory_allowed, causal: bool = False):
         h = self.norm1(x)
-        x = x + self.drop(self.self_attn(h, h))
+        x = x + self.drop(self.self_attn(h, h, causal=causal))
         x = x + self.drop(self.cross_attn(self.norm2(x), memory, memory_allowed))
         return x + self.drop(self.ff(self.norm3(x)))
 
@@ -145,7 +151,9 @@ class VelocityEncoder(nn.Module):
         c = self.config
         mask = velocity_mask(batch)  # [A, T]
         vel = batch.flat(batch.obs_vel) / (batch.dt * c.velocity_scale)
-        x = self.embed(vel) * math.sqrt(c.d_model) + self.time_encoding[: vel.shape[1]]
+        # the reference's first token is the first velocity (src[:, 1:]) at time 0: step k reads k - 1
+        steps = (torch.arange(vel.shape[1], device=vel.device) - 1).clamp_min(0)
+        x = self.embed(vel) * math.sqrt(c.d_model) + self.time_encoding[steps]
         x = self.drop(x)
         allowed = never_empty(mask)[:, None, :]
         for layer in self.layers:
@@ -153,35 +161,80 @@ class VelocityEncoder(nn.Module):
         return Features.from_steps(self.norm(x), mask)
 
 
-class QueryDecoder(nn.Module):
-    """Learned future-step queries cross-attend to the (fused) memory; velocities summed to positions."""
+def forward_fill(pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """[A, L, 2]: an unknown step takes the last known position before it (step 0 is always known)."""
+    steps = torch.arange(pos.shape[1], device=pos.device).expand_as(valid)
+    last = torch.where(valid, steps, torch.zeros_like(steps)).cummax(dim=1).values
+    return pos.gather(1, last[..., None].expand_as(pos))
+
+
+class VelocityDecoder(nn.Module):
+    """The (fused) memory -> future velocities -> positions summed from the last observed one.
+
+    ``autoregressive`` (the reference): the input is the start token (0, 0, 1), then each step's
+    velocity with a 0 flag; in training the true velocities (teacher forcing), in evaluation its own.
+    ``queries``: one learned query per future step, every step in one pass.
+    """
 
     def __init__(self, c: TrajectoryTransformerConfig, in_dim: int, obs_len: int, pred_len: int):
         super().__init__()
         self.config = c
+        self.obs_len, self.pred_len = obs_len, pred_len
         # with pose the fused memory (d_model + d_pose) is projected to the decoder's width
         self.memory_projection = nn.Identity() if in_dim == c.d_model else nn.Linear(in_dim, c.d_model)
-        self.queries = nn.Parameter(torch.randn(pred_len, c.d_model) * 0.02)
+        if c.decoding == "autoregressive":
+            self.step_embed = nn.Linear(3, c.d_model)  # (vx, vy, start flag), train_individualTF.py:152-156
+        else:
+            self.queries = nn.Parameter(torch.randn(pred_len, c.d_model) * 0.02)
         self.register_buffer("time_encoding", sinusoidal_encoding(obs_len + pred_len, c.d_model), persistent=False)
         self.layers = nn.ModuleList(DecoderLayer(c) for _ in range(c.layers))
         self.norm = nn.LayerNorm(c.d_model)
+        self.drop = nn.Dropout(c.dropout)
+        # velocities only: the reference's third output channel is trained toward 0 (its loss's
+        # mean |c|, train_individualTF.py:167) and fed back as the flag; 0 is fed back here
         self.out = nn.Linear(c.d_model, 2)
         reference_init(self)
+
+    def decode(self, steps, memory, allowed):
+        """[A, L, 3] velocity tokens -> [A, L, 2] the velocity after each (causal)."""
+        c = self.config
+        x = self.drop(self.step_embed(steps) * math.sqrt(c.d_model) + self.time_encoding[: steps.shape[1]])
+        for layer in self.layers:
+            x = layer(x, memory, allowed, causal=True)
+        return self.out(self.norm(x))
 
     def forward(self, features, batch, pose):
         c = self.config
         t_obs, t = batch.obs_len, batch.pred_len
-        if (t_obs, t) != (self.time_encoding.shape[0] - self.queries.shape[0], self.queries.shape[0]):
-            raise ValueError(f"trajectory_transformer was built for {self.time_encoding.shape[0] - self.queries.shape[0]} + "
-                             f"{self.queries.shape[0]} steps, the batch has {t_obs} + {t}")
+        if (t_obs, t) != (self.obs_len, self.pred_len):
+            raise ValueError(f"trajectory_transformer was built for {self.obs_len} + {self.pred_len} steps, "
+                             f"the batch has {t_obs} + {t}")
         memory = self.memory_projection(features.per_step)  # [A, T_obs, d]
         allowed = never_empty(features.mask)[:, None, :]
-        x = (self.queries + self.time_encoding[t_obs:]).expand(memory.shape[0], t, c.d_model)
-        for layer in self.layers:
-            x = layer(x, memory, allowed)
-        vel = self.out(self.norm(x)) * (batch.dt * c.velocity_scale)  # [A, T_pred, 2]
-        start = Features.from_steps(batch.flat(batch.obs_traj), batch.flat(batch.obs_valid)).final
-        traj = batch.unflat(start[:, None] + vel.cumsum(dim=1))[:, :, None]  # [B, N, 1, T_pred, 2]
+        scale = batch.dt * c.velocity_scale
+        start = Features.from_steps(batch.flat(batch.obs_traj), batch.flat(batch.obs_valid)).final  # [A, 2]
+        a = memory.shape[0]
+        if c.decoding == "queries":
+            x = (self.queries + self.time_encoding[t_obs:]).expand(a, t, c.d_model)
+            for layer in self.layers:
+                x = layer(x, memory, allowed)
+            positions = start[:, None] + (self.out(self.norm(x)) * scale).cumsum(dim=1)
+        else:
+            token = memory.new_tensor([0.0, 0.0, 1.0]).expand(a, 1, 3)
+            if self.training:
+                # teacher forcing: the true velocities in, each step's position from the true previous one
+                known = torch.cat([torch.ones_like(batch.flat(batch.fut_valid)[:, :1]), batch.flat(batch.fut_valid)], 1)
+                path = forward_fill(torch.cat([start[:, None], batch.flat(batch.fut_traj)], dim=1), known)
+                truth = (path[:, 1:] - path[:, :-1]) / scale  # [A, T, 2]
+                steps = torch.cat([token, F.pad(truth[:, :-1], (0, 1))], dim=1)
+                positions = path[:, :-1] + self.decode(steps, memory, allowed) * scale
+            else:
+                steps = token
+                for _ in range(t):
+                    nxt = self.decode(steps, memory, allowed)[:, -1:]
+                    steps = torch.cat([steps, F.pad(nxt, (0, 1))], dim=1)
+                positions = start[:, None] + (steps[:, 1:, :2] * scale).cumsum(dim=1)
+        traj = batch.unflat(positions)[:, :, None]  # [B, N, 1, T_pred, 2]
         valid = batch.agent_valid & batch.obs_valid[:, :, -1]
         return Prediction(traj=traj, mode_logits=torch.zeros(batch.B, batch.N, 1, device=traj.device), pred_valid=valid)
 
@@ -207,7 +260,7 @@ class TrajectoryTransformer(Backbone):
         return VelocityEncoder(self.config, widths.obs_len)
 
     def build_decoder(self, widths, interaction=None):
-        return QueryDecoder(self.config, widths.interaction, widths.obs_len, widths.pred_len)
+        return VelocityDecoder(self.config, widths.interaction, widths.obs_len, widths.pred_len)
 
     def configure_optimizers(self, model, lr: float, weight_decay: float):
         params = [p for p in model.parameters() if p.requires_grad]
