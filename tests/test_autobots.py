@@ -198,3 +198,52 @@ def _smoke(name):
     from socialpose_core.plugins import get_manager
 
     return dict(get_manager().backbone(name).smoke_config)
+
+
+def _reference_style_joint_loss(traj, scale, corr, log_prior, truth, entropy_weight, kl_weight):
+    """The reference's loop formulation (utils/train_helpers.py:139-206) on full scenes, written
+    here with torch.distributions: traj [B, N, K, T, 2], truth [B, N, T, 2], every agent present."""
+    from torch.distributions import Laplace, MultivariateNormal
+
+    b, n, k, t, _ = traj.shape
+    nll = []
+    for mode in range(k):  # per mode: the sum over steps of the mean over agents of -log p
+        lap = Laplace(traj[:, :, mode], scale[:, :, mode])
+        nll.append((-lap.log_prob(truth).sum(-1)).mean(1).sum(-1))  # [B]
+    nll = torch.stack(nll, dim=1)  # [B, K]
+    with torch.no_grad():
+        post = torch.softmax(log_prior - nll, dim=-1)
+    loss = sum((nll[:, mode] * post[:, mode]).mean() for mode in range(k))
+    entropies = []
+    for mode in range(k):
+        sx, sy, rho = scale[:, :, mode, :, 0], scale[:, :, mode, :, 1], corr[:, :, mode]
+        cov = torch.stack([torch.stack([sx**2, rho * sx * sy], -1), torch.stack([rho * sx * sy, sy**2], -1)], -2)
+        entropies.append(MultivariateNormal(traj[:, :, mode], covariance_matrix=cov).entropy())  # [B, N, T]
+    entropy = torch.stack(entropies, 1).sum(-1).mean(-1).max(1).values.mean()  # [B, K, N, T] -> scalar
+    loss = loss + entropy_weight * entropy
+    kl = kl_weight * torch.nn.KLDivLoss(reduction="batchmean")(log_prior, post)
+    dist = (traj - truth[:, :, None]).norm(dim=-1)  # [B, N, K, T]
+    adefde = 100.0 * (dist.mean(-1).mean(1) + dist[..., -1].mean(1)).min(-1).values.mean()
+    return loss + kl + adefde
+
+
+def test_the_vectorised_joint_loss_equals_the_references_loop_form_on_full_scenes():
+    from types import SimpleNamespace
+
+    from socialpose_plugin_autobots.autobot import AutoBotsConfig
+
+    g = torch.Generator().manual_seed(0)
+    b, n, k, t = 3, 4, 6, 12
+    truth = torch.randn(b, n, t, 2, generator=g)
+    traj = truth[:, :, None] + 0.5 * torch.randn(b, n, k, t, 2, generator=g)
+    scale = 0.05 + torch.rand(b, n, k, t, 2, generator=g)
+    corr = 0.8 * (2 * torch.rand(b, n, k, t, generator=g) - 1)
+    log_prior = torch.log_softmax(torch.randn(b, k, generator=g), dim=-1)
+    everyone = torch.ones(b, n, dtype=torch.bool)
+    pred = Prediction(traj=traj, mode_logits=log_prior[:, None].expand(b, n, k), pred_valid=everyone,
+                      joint_modes=True, scale=scale, corr=corr)
+    batch = SimpleNamespace(agent_valid=everyone, fut_valid=torch.ones(b, n, t, dtype=torch.bool), fut_traj=truth)
+    c = AutoBotsConfig()
+    ours = sum(joint_loss(pred, batch, c).values())
+    theirs = _reference_style_joint_loss(traj, scale, corr, log_prior, truth, c.entropy_weight, c.kl_weight)
+    torch.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-4)

@@ -130,3 +130,22 @@ def test_only_the_primary_is_supervised_unless_supervise_all(scenes):
     assert not primary.supervise_all
     assert best_of_k_loss(pred, far, primary) == best_of_k_loss(pred, batch, primary)
     assert best_of_k_loss(pred, far, everyone) > best_of_k_loss(pred, batch, everyone)
+
+
+def test_the_masked_loss_equals_the_references_ego_loss_on_full_scenes():
+    """main_eth_diverse.py:256: mean over scenes of the ego's min over heads of its mean L2 error."""
+    from types import SimpleNamespace
+
+    from socialpose_plugin_eqmotion.model import EqMotionConfig
+
+    g = torch.Generator().manual_seed(1)
+    b, n, k, t = 4, 3, 5, 12
+    truth = torch.randn(b, n, t, 2, generator=g)
+    traj = truth[:, :, None] + torch.randn(b, n, k, t, 2, generator=g)
+    everyone = torch.ones(b, n, dtype=torch.bool)
+    pred = Prediction(traj=traj, mode_logits=torch.zeros(b, n, k), pred_valid=everyone)
+    batch = SimpleNamespace(agent_valid=everyone, fut_valid=torch.ones(b, n, t, dtype=torch.bool), fut_traj=truth, N=n)
+    ours = best_of_k_loss(pred, batch, EqMotionConfig(score_weight=0.0))
+    per_head = (traj[:, 0] - truth[:, 0, None]).norm(dim=-1).mean(-1)  # [B, K] the ego's mean error per head
+    theirs = per_head.min(dim=-1).values.mean()
+    torch.testing.assert_close(ours, theirs)
