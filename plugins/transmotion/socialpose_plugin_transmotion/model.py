@@ -37,8 +37,8 @@ from socialpose_core.features import Features, Prediction
 @attrs.frozen
 class SocialTransmotionConfig:
     """Social-Transmotion's JTA recipe (docs/backbones_attention.md): vita-epfl/social-transmotion at
-    e2c4a33c7803289d211e2d8c79898b12cf4d1e13, configs/jta_all_visual_cues.yaml (the config its
-    README trains JTA with), model_jta.py, dataset_jta.py. The paper §IV-D states only the loss.
+    e2c4a33c7803289d211e2d8c79898b12cf4d1e13, configs/jta_all_visual_cues.yaml (README.md:36
+    trains JTA with it), model_jta.py, dataset_jta.py. The paper §IV-D states only the loss.
 
     hidden 128: yaml:24 (``dim_hidden``). heads 4: yaml:23. ff 1024: yaml:25.
     cmt_layers 6: yaml:21 (``num_layers_local``). st_layers 3: yaml:22 (``num_layers_global``).
