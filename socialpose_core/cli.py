@@ -278,14 +278,9 @@ def train(
 
 def _load_checkpoint(path):
     from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
-    from socialpose_core.engine.config import TrainConfig
-    from socialpose_core.engine.trainer import make_model
 
     ck = Checkpoint(resolve_checkpoint_path(path))
-    config = TrainConfig.from_dict(ck.config)
-    model = make_model(config)
-    ck.restore(model)
-    model.eval()
+    config, model = ck.build_model()
     return ck, config, model
 
 

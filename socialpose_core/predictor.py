@@ -151,20 +151,17 @@ class Predictor:
         config (its dataset's protocol) and needs passing only for data no reader describes.
         """
         from socialpose_core.engine.checkpoint import Checkpoint, CheckpointError, resolve_checkpoint_path
-        from socialpose_core.engine.config import TrainConfig
-        from socialpose_core.engine.trainer import make_model
 
         ck = Checkpoint(resolve_checkpoint_path(path))
-        config = TrainConfig.from_dict(ck.config)
+        config = ck.train_config()
         if not config.obs_len or not config.pred_len:
             raise CheckpointError(f"{ck.path}: the checkpoint does not record its protocol (obs_len / pred_len)")
         saved_rate, units = _checkpoint_protocol(ck.config)
         rate = fps or saved_rate
-        if not rate:
+        if not (rate and math.isfinite(rate) and rate > 0):
             raise CheckpointError(f"{ck.path}: cannot tell the frame rate of its data {config.data!r}; "
                                   "pass fps= to Predictor.from_checkpoint")
-        model = make_model(config)
-        ck.restore(model)
+        _, model = ck.build_model(config)
         protocol = Protocol(config.obs_len, config.pred_len, float(rate), units)
         predictor = cls(model, config, protocol, batch_size=batch_size, device=device)
         predictor.path = ck.path

@@ -11,7 +11,7 @@ import pytest
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-from socialpose_core.engine.checkpoint import Checkpoint, CheckpointError, save_checkpoint
+from socialpose_core.engine.checkpoint import Checkpoint, CheckpointError, checksum, save_checkpoint
 from socialpose_core.engine.config import ConfigError
 from socialpose_core.engine.trainer import TrainingError, make_model, train
 from socialpose_core.testing import random_scenes, smoke_config
@@ -56,7 +56,13 @@ def test_evaluate_a_checkpoint_whose_weights_do_not_fit_its_config_is_one_line(t
     save_file(tensors, str(ck.path), metadata=meta)
     result = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(ck.path)])
     assert result.exit_code == 2
+    assert "checksum mismatch" in result.output and "Traceback" not in result.output  # the checksum covers the config
+    meta["checksum"] = checksum(tensors, meta)  # doctored and signed again: the weights still tell
+    save_file(tensors, str(ck.path), metadata=meta)
+    result = CliRunner().invoke(app, ["evaluate", "--checkpoint", str(ck.path)])
+    assert result.exit_code == 2
     assert "vanilla_lstm with pose none" in result.output and "Traceback" not in result.output
+    assert len(result.output.strip().splitlines()) == 1
 
 
 def test_resume_with_another_configuration_is_refused(tmp_path):

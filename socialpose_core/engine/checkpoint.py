@@ -1,26 +1,36 @@
 """Checkpoints: safetensors files with the resolved config and the training state in metadata.
 
 One file holds the model's weights, every optimiser's tensors and, as JSON metadata, the config,
-the optimisers' and schedulers' other state, the training position and a checksum of the tensors.
-Writes go to a temporary file that replaces the target atomically. Per model folder: ``best``
-(best on validation) and the last two rolling ``last-<step>`` files.
+the optimisers' and schedulers' other state, the training position and a SHA-256 of the tensors
+(names, dtypes, shapes, bytes) and of every other metadata field. Writes go to a temporary file
+that replaces the target atomically. Per model folder: ``best`` (best on validation) and the last
+two rolling ``last-<step>`` files.
+
+A loaded file is untrusted input: every metadata field is checked for its type and range, and the
+model its config describes is first built on the meta device (no memory) and compared with the
+stored weights, so a crafted width fails as a CheckpointError before anything big is allocated.
+Files of the first format (``socialpose-checkpoint-1``, whose checksum covers the tensors alone)
+still load: their metadata goes through the same checks, only an edit of it is not detected.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import math
 import os
 import tempfile
 import warnings
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-FORMAT = "socialpose-checkpoint-1"
+FORMAT = "socialpose-checkpoint-2"
+LEGACY_FORMAT = "socialpose-checkpoint-1"  # checksum over the tensors alone
 BEST = "best.safetensors"
 KEEP_LAST = 2
 
@@ -29,11 +39,30 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file and the reason."""
 
 
-def _checksum(tensors: dict[str, torch.Tensor]) -> str:
+def _bytes(tensor: torch.Tensor) -> bytes:
+    return tensor.contiguous().reshape(-1).view(torch.uint8).numpy().tobytes()
+
+
+def checksum(tensors: dict[str, torch.Tensor], metadata: Optional[dict] = None) -> str:
+    """SHA-256 of the tensors and (``metadata`` given: the current format) of every other metadata field."""
     h = hashlib.sha256()
+    if metadata is None:  # LEGACY_FORMAT
+        for key in sorted(tensors):
+            h.update(key.encode())
+            h.update(_bytes(tensors[key]))
+        return h.hexdigest()
+
+    def field(text: str):
+        data = text.encode()
+        h.update(len(data).to_bytes(8, "little") + data)
+
     for key in sorted(tensors):
-        h.update(key.encode())
-        h.update(tensors[key].contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+        field(f"{key} {tensors[key].dtype} {list(tensors[key].shape)}")
+        data = _bytes(tensors[key])
+        h.update(len(data).to_bytes(8, "little") + data)
+    for key in sorted(k for k in metadata if k != "checksum"):
+        field(key)
+        field(metadata[key])
     return h.hexdigest()
 
 
@@ -73,8 +102,8 @@ def save_checkpoint(path, model, config: dict, train_state: dict, optimizers=(),
         "train_state": json.dumps(train_state, sort_keys=True),
         "optimizers": json.dumps(optim),
         "schedulers": json.dumps([s.state_dict() for s in schedulers]),
-        "checksum": _checksum(tensors),
     }
+    metadata["checksum"] = checksum(tensors, metadata)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".safetensors")
     os.close(fd)
     try:
@@ -99,46 +128,245 @@ class Checkpoint:
                 meta = f.metadata() or {}
                 self.tensors = {k: f.get_tensor(k) for k in f.keys()}
         except Exception as exc:
-            raise CheckpointError(f"{self.path}: not a readable safetensors file ({exc})") from None
-        if meta.get("format") != FORMAT:
-            raise CheckpointError(f"{self.path}: not a socialpose checkpoint (format {meta.get('format')!r}, expected {FORMAT})")
-        if meta.get("checksum") != _checksum(self.tensors):
-            raise CheckpointError(f"{self.path}: checksum mismatch, the file is corrupted")
-        self.config = json.loads(meta["config"])
-        self.train_state = json.loads(meta["train_state"])
-        self._optimizers = json.loads(meta["optimizers"])
-        self._schedulers = json.loads(meta["schedulers"])
+            raise CheckpointError(f"{self.path}: not a readable safetensors file ({_one_line(exc)})") from None
+        self.format = meta.get("format")
+        if self.format not in (FORMAT, LEGACY_FORMAT):
+            raise CheckpointError(f"{self.path}: not a socialpose checkpoint (format {_short(self.format)}, expected {FORMAT})")
+        if "checksum" not in meta:
+            raise CheckpointError(f"{self.path}: metadata field 'checksum' is missing")
+        if meta["checksum"] != checksum(self.tensors, meta if self.format == FORMAT else None):
+            what = "tensors or metadata" if self.format == FORMAT else "tensors"
+            raise CheckpointError(f"{self.path}: checksum mismatch, its {what} were altered or corrupted")
+        self.config = self._json(meta, "config", dict)
+        self.train_state = self._json(meta, "train_state", dict)
+        self._optimizers = self._json(meta, "optimizers", list)
+        self._schedulers = self._json(meta, "schedulers", list)
+
+    def _json(self, meta: dict, key: str, kind: type):
+        if key not in meta:
+            raise CheckpointError(f"{self.path}: metadata field {key!r} is missing")
+        try:
+            value = json.loads(meta[key])
+        except (ValueError, RecursionError) as exc:
+            raise CheckpointError(f"{self.path}: metadata field {key!r} is not JSON ({_one_line(exc)})") from None
+        if not isinstance(value, kind):
+            expected = "a JSON object" if kind is dict else "a JSON list"
+            raise CheckpointError(f"{self.path}: metadata field {key!r}: expected {expected}, got {type(value).__name__}")
+        return value
+
+    def error(self, text: str) -> CheckpointError:
+        return CheckpointError(f"{self.path}: {text}")
 
     def model_state(self) -> dict:
         return {k[len("model/"):]: v for k, v in self.tensors.items() if k.startswith("model/")}
+
+    # -- the model it describes -------------------------------------------------------------
+
+    def train_config(self):
+        """The checkpoint's TrainConfig, every field and every plugin setting checked (CheckpointError)."""
+        from socialpose_core.engine.config import ConfigError, TrainConfig, check_components
+
+        try:
+            config = TrainConfig.from_dict(self.config)
+            check_components(config, trained=True, max_width=self._max_width())
+        except ConfigError as exc:
+            raise self.error(str(exc)) from None
+        return config
+
+    def _max_width(self) -> int:
+        """The largest integer setting a config may hold: the largest stored dimension (or 4096)."""
+        dims = [max(t.shape) for t in self.tensors.values() if t.ndim]
+        return max(dims + [4096])
+
+    def build_model(self, config=None):
+        """(config, model): the model the checkpoint describes with its weights, in eval mode.
+
+        The model is built on the meta device first and its parameter shapes compared with the
+        stored ones; the real one is built only when they agree.
+        """
+        from socialpose_core.engine.trainer import make_model
+
+        config = config or self.train_config()
+        state = self.model_state()
+        budget = (2 * len(state) + 64, 2 * sum(t.numel() for t in state.values()) + (1 << 20))
+        try:
+            with _registration_limit(*budget), torch.device("meta"), warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # a probe: torch's remarks on odd shapes are not the user's
+                probe = make_model(config)
+        except _TooLarge as exc:
+            raise self.error(f"its config asks for a model larger than the weights it stores ({exc}); "
+                             f"a width or layer count is out of range in {_describe(self.config)}") from None
+        except Exception as exc:  # the settings passed their checks but the plugin refused them
+            raise self.error(f"cannot build the model its config describes ({_one_line(exc)})") from None
+        self._check_weights({k: tuple(v.shape) for k, v in probe.state_dict().items()}, config.to_dict(), probe)
+        model = make_model(config)
+        self.restore(model, config=config.to_dict())
+        model.eval()
+        return config, model
+
+    # -- restoring ------------------------------------------------------------------------------
+
+    def resume_state(self) -> dict:
+        """The training position, checked (epoch, batch, step, best_val, validated_at, history)."""
+        state = self.train_state
+        for key, low in (("epoch", 0), ("batch", 0), ("step", 0), ("validated_at", -1)):
+            value = state.get(key)
+            if not (isinstance(value, int) and not isinstance(value, bool) and low <= value < 2**63):
+                raise self.error(f"metadata field 'train_state.{key}': expected an integer >= {low}, got {_short(value)}")
+        best = state.get("best_val", "missing")
+        if not (best is None or _is_number(best) or best == math.inf):  # inf: validated on no scenes
+            raise self.error(f"metadata field 'train_state.best_val': expected a number or null, got {_short(best)}")
+        history = state.get("history")
+        if not (isinstance(history, list) and all(isinstance(h, dict) for h in history)):
+            raise self.error(f"metadata field 'train_state.history': expected a list of objects, got {_short(history)}")
+        return state
 
     def restore(self, model, optimizers=(), schedulers=(), config: Optional[dict] = None):
         """Load the weights (and optimiser / scheduler states) into ``model``.
 
         A model whose parameter names or shapes differ (another backbone, pose setting, joint
         subset or width) is a CheckpointError naming both configurations; ``config`` is the
-        model's, when the caller has it.
+        model's, when the caller has it. Every state is checked before anything is loaded.
         """
-        state = self.model_state()
         own = model.state_dict()
+        self._check_weights({k: tuple(v.shape) for k, v in own.items()}, config, model)
+        optimizer_states = [self._optimizer_state(i, o) for i, o in enumerate(optimizers)]
+        scheduler_states = [self._scheduler_state(i, s) for i, s in enumerate(schedulers)]
+        model.load_state_dict(self.model_state())
+        try:
+            for opt, state in zip(optimizers, optimizer_states):
+                opt.load_state_dict(state)
+            for sched, state in zip(schedulers, scheduler_states):
+                sched.load_state_dict(state)
+        except (ValueError, TypeError, KeyError, IndexError, RuntimeError) as exc:
+            raise self.error(f"its optimiser state does not fit ({_one_line(exc)})") from None
+
+    def _check_weights(self, own: dict, config: Optional[dict], model):
+        state = {k: tuple(v.shape) for k, v in self.model_state().items()}
         missing = sorted(set(own) - set(state))
         unexpected = sorted(set(state) - set(own))
-        shapes = sorted(k for k in set(own) & set(state) if tuple(own[k].shape) != tuple(state[k].shape))
+        shapes = sorted(k for k in set(own) & set(state) if own[k] != state[k])
         if missing or unexpected or shapes:
-            raise CheckpointError(f"{self.path}: holds {_describe(self.config)}, the model is "
-                                  f"{_describe(config) if config else _describe_model(model)}; their weights differ "
-                                  f"({_differences(missing, unexpected, shapes, own, state)})")
-        model.load_state_dict(state)
-        for opt, plain in zip(optimizers, self._optimizers):
-            opt.load_state_dict(_join_optimizer(plain, self.tensors))
-        for sched, state in zip(schedulers, self._schedulers):
-            sched.load_state_dict(state)
+            raise self.error(f"holds {_describe(self.config)}, the model is "
+                             f"{_describe(config) if config else _describe_model(model)}; their weights differ "
+                             f"({_differences(missing, unexpected, shapes, own, state)})")
+
+    def _optimizer_state(self, index: int, optimizer) -> dict:
+        where = f"metadata field 'optimizers[{index}]'"
+        if index >= len(self._optimizers):
+            raise self.error(f"{where} is missing: it holds {len(self._optimizers)} optimiser states")
+        plain, own = self._optimizers[index], optimizer.state_dict()
+        if not (isinstance(plain, dict) and isinstance(plain.get("param_groups"), list)
+                and isinstance(plain.get("state"), dict)):
+            raise self.error(f"{where}: expected an object with param_groups (a list) and state (an object)")
+        if len(plain["param_groups"]) != len(own["param_groups"]):
+            raise self.error(f"{where}: {len(plain['param_groups'])} parameter groups, the optimiser has "
+                             f"{len(own['param_groups'])}")
+        shapes = {}
+        for saved, mine, group in zip(plain["param_groups"], own["param_groups"], optimizer.param_groups):
+            if not isinstance(saved, dict) or set(saved) != set(mine):
+                raise self.error(f"{where}: a parameter group's settings are not {sorted(mine)}")
+            if saved["params"] != mine["params"]:
+                raise self.error(f"{where}: a parameter group lists other parameters ({_short(saved['params'])})")
+            for key, value in saved.items():
+                if key != "params" and not _same_kind(value, mine[key], non_negative=True):
+                    raise self.error(f"{where}: setting {key!r} is {_short(value)}, expected the kind of {_short(mine[key])}")
+            shapes.update({i: tuple(p.shape) for i, p in zip(mine["params"], group["params"])})
+        for param_id, entry in plain["state"].items():
+            if not (param_id.isdigit() and int(param_id) in shapes and isinstance(entry, dict)):
+                raise self.error(f"{where}: state for unknown parameter {_short(param_id)}")
+            for key, value in entry.items():
+                if isinstance(value, dict):
+                    tensor = self.tensors.get(value.get("tensor")) if isinstance(value.get("tensor"), str) else None
+                    if tensor is None or not (tensor.numel() == 1 or tuple(tensor.shape) == shapes[int(param_id)]):
+                        raise self.error(f"{where}: state {key!r} of parameter {param_id} names no tensor of its shape")
+                elif not (value is None or isinstance(value, bool) or _same_kind(value, 0.0)):
+                    raise self.error(f"{where}: state {key!r} of parameter {param_id} is {_short(value)}")
+        return _join_optimizer(plain, self.tensors)
+
+    def _scheduler_state(self, index: int, scheduler) -> dict:
+        where = f"metadata field 'schedulers[{index}]'"
+        if index >= len(self._schedulers):
+            raise self.error(f"{where} is missing: it holds {len(self._schedulers)} scheduler states")
+        saved, own = self._schedulers[index], scheduler.state_dict()
+        if not isinstance(saved, dict) or set(saved) != set(own):
+            raise self.error(f"{where}: expected an object with {', '.join(sorted(own))}")
+        for key, value in saved.items():
+            position = key in ("last_epoch", "_step_count")  # the only counters; the rest are its settings
+            if position and not (isinstance(value, int) and not isinstance(value, bool) and value >= -1):
+                raise self.error(f"{where}: {key} is {_short(value)}, expected an integer >= -1")
+            if not position and not _same_kind(value, own[key], non_negative=True):
+                raise self.error(f"{where}: {key} is {_short(value)}, expected the kind of {_short(own[key])}")
+        for key in ("step_size", "gamma", "base_lrs"):  # the config's; they never change while training
+            if key in own and saved[key] != own[key]:
+                raise self.error(f"{where}: {key} is {_short(saved[key])}, the run's is {_short(own[key])}")
+        return saved
 
 
-def _describe(config: dict) -> str:
+def _is_number(value) -> bool:
+    """A finite float, or an integer a float holds."""
+    if isinstance(value, float):
+        return math.isfinite(value)
+    return isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**63
+
+
+def _same_kind(value, template, non_negative: bool = False) -> bool:
+    """``value`` (from JSON) is what ``template`` is: a bool, a finite number, a string, null, or a list of those."""
+    if isinstance(template, bool) or template is None:
+        return isinstance(value, bool) or value is None
+    if _is_number(template):
+        return _is_number(value) and (value >= 0 or not non_negative)
+    if isinstance(template, str):
+        return isinstance(value, str)
+    if isinstance(template, (list, tuple)):
+        return (isinstance(value, list) and len(value) == len(template)
+                and all(_same_kind(v, t, non_negative) for v, t in zip(value, template)))
+    return False
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+class _TooLarge(Exception):
+    pass
+
+
+@contextlib.contextmanager
+def _registration_limit(max_tensors: int, max_values: int):
+    """Raise _TooLarge as soon as the modules built inside register more tensors or values than allowed."""
+    from torch.nn.modules.module import register_module_buffer_registration_hook, register_module_parameter_registration_hook
+
+    count = [0, 0]
+
+    def hook(module, name, tensor):
+        if tensor is None:
+            return None
+        count[0] += 1
+        count[1] += tensor.numel()
+        if count[0] > max_tensors or count[1] > max_values:
+            raise _TooLarge(f"over {count[0] - 1} tensors and {count[1] - tensor.numel()} values when "
+                            f"{type(module).__name__}.{name} asked for {list(tensor.shape)}")
+        return None
+
+    handles = [register_module_parameter_registration_hook(hook), register_module_buffer_registration_hook(hook)]
+    try:
+        yield
+    finally:
+        for h in handles:
+            h.remove()
+
+
+def _describe(config) -> str:
     from socialpose_core.engine.trainer import describe_config
 
-    return describe_config(config)
+    return describe_config(config) if isinstance(config, dict) else "an unreadable configuration"
 
 
 def _describe_model(model) -> str:
@@ -154,7 +382,7 @@ def _differences(missing, unexpected, shapes, own, state) -> str:
         parts.append(f"{len(unexpected)} not in the model, e.g. {unexpected[0]}")
     if shapes:
         k = shapes[0]
-        parts.append(f"{len(shapes)} of another shape, e.g. {k} {list(state[k].shape)} vs {list(own[k].shape)}")
+        parts.append(f"{len(shapes)} of another shape, e.g. {k} {list(state[k])} vs {list(own[k])}")
     return "; ".join(parts)
 
 
@@ -177,13 +405,22 @@ def save_rolling(folder, step: int, **kwargs):
         old.unlink(missing_ok=True)
 
 
-def latest_checkpoint(folder) -> Optional[Checkpoint]:
-    """The newest intact rolling checkpoint; a corrupted one is skipped with a warning."""
-    for path in rolling_paths(folder):
+def latest_checkpoint(folder, use: Optional[Callable[[Checkpoint], None]] = None) -> Optional[Checkpoint]:
+    """The newest rolling checkpoint that reads and that ``use`` accepts (``use(ck)`` restores it).
+
+    A file that does not read, or that ``use`` refuses with a CheckpointError, is skipped with a
+    one-line warning for the previous one.
+    """
+    paths = rolling_paths(folder)
+    for i, path in enumerate(paths):
         try:
-            return Checkpoint(path)
+            ck = Checkpoint(path)
+            if use is not None:
+                use(ck)
+            return ck
         except CheckpointError as exc:
-            warnings.warn(f"{exc}; using the previous checkpoint")
+            tail = "using the previous checkpoint" if i + 1 < len(paths) else "no earlier checkpoint: starting afresh"
+            warnings.warn(f"{exc}; {tail}", stacklevel=2)
     return None
 
 

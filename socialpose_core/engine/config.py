@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
 from typing import Optional
 
 import attrs
 
 from socialpose_core.batch import POSE_KINDS
-from socialpose_core.engine.budgets import SMOKE_POSE_ENCODER, get_budget
+from socialpose_core.engine.budgets import BUDGETS, SMOKE_POSE_ENCODER, get_budget
 
 
 class ConfigError(ValueError):
@@ -54,14 +55,220 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> "TrainConfig":
+        """A config from JSON values, each field's type and range checked (a ConfigError names the field)."""
+        if not isinstance(values, dict):
+            raise ConfigError(f"config: expected a JSON object, got {type(values).__name__}")
         names = {f.name for f in attrs.fields(cls)}
-        unknown = sorted(set(values) - names)
+        unknown = sorted(set(values) - names, key=str)
         if unknown:
             raise ConfigError(f"config: unknown field {unknown[0]!r}")
+        if "backbone" not in values:
+            raise ConfigError("config field 'backbone' is missing")
+        for name, value in values.items():
+            problem = _FIELDS[name](value)
+            if problem:
+                raise ConfigError(f"config field {name!r}: expected {problem}, got {_short(value)}")
+        check_pose_encoder(values.get("pose_encoder", {}))
         return cls(**values)
 
     def dumps(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+# The longest protocol a config may describe (observed or predicted steps); far beyond any dataset's.
+MAX_STEPS = 10_000
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    """A finite float, or an integer a float holds (10**400 is JSON, but no setting)."""
+    if isinstance(value, float):
+        return math.isfinite(value)
+    return _is_int(value) and abs(value) < 2**63
+
+
+def _integer(low: int, high: Optional[int] = None, optional: bool = False):
+    text = f"an integer >= {low}" + (f" and <= {high}" if high is not None else "") + (" or null" if optional else "")
+
+    def check(value):
+        if value is None and optional:
+            return None
+        ok = _is_int(value) and low <= value <= (2**63 - 1 if high is None else high)
+        return None if ok else text
+    return check
+
+
+def _number(low: float, optional: bool = False, above: bool = False):
+    bound = "" if low == -math.inf else f" {'>' if above else '>='} {low:g}"
+    text = f"a finite number{bound}" + (" or null" if optional else "")
+
+    def check(value):
+        if value is None and optional:
+            return None
+        ok = _is_number(value) and (value > low if above else value >= low)
+        return None if ok else text
+    return check
+
+
+def _string(choices=(), optional: bool = False):
+    text = (f"one of {', '.join(choices)}" if choices else "a non-empty string") + (" or null" if optional else "")
+
+    def check(value):
+        if value is None and optional:
+            return None
+        ok = isinstance(value, str) and bool(value) and (not choices or value in choices)
+        return None if ok else text
+    return check
+
+
+def _boolean(value):
+    return None if isinstance(value, bool) else "true or false"
+
+
+def _object(optional: bool = False):
+    def check(value):
+        if value is None and optional:
+            return None
+        if isinstance(value, dict) and all(isinstance(k, str) for k in value):
+            return None
+        return "a JSON object" + (" or null" if optional else "")
+    return check
+
+
+def _data_options(value):
+    if _object()(value) is None and all(v is None or isinstance(v, (str, bool, int, float)) for v in value.values()):
+        return None
+    return "a JSON object of strings and numbers"
+
+
+def _joints(value):
+    if value is None or (isinstance(value, list) and value and all(isinstance(j, str) and j for j in value)):
+        return None
+    return "a non-empty list of joint or subset names, or null"
+
+
+_FIELDS = {
+    "backbone": _string(),
+    "backbone_config": _object(),
+    "pose": _string(POSE_KINDS),
+    "pose_encoder": _object(),
+    "fusion": _string(),
+    "joints": _joints,
+    "skeleton": _string(optional=True),
+    "obs_len": _integer(0, MAX_STEPS),
+    "pred_len": _integer(0, MAX_STEPS),
+    "fps": _number(0),
+    "data": _string(),
+    "data_options": _data_options,
+    "budget": _string(tuple(BUDGETS)),
+    "seed": _integer(0, 2**32 - 1),
+    "epochs": _integer(0),
+    "max_steps": _integer(0, optional=True),
+    "max_train": _integer(0, optional=True),
+    "max_val": _integer(0, optional=True),
+    "max_test": _integer(0, optional=True),
+    "lr": _number(0),
+    "lr_step": _integer(1),
+    "lr_gamma": _number(0, above=True),
+    "batch_size": _integer(1),
+    "eval_batch_size": _integer(1),
+    "weight_decay": _number(0),
+    "grad_clip": _number(0, optional=True),
+    "normalise_heading": _boolean,
+    "augment_rotation": _boolean,
+    "checkpoint_every": _integer(1),
+    "init_from": _string(optional=True),
+    "pose_corruption": _object(optional=True),
+}
+
+
+def check_pose_encoder(values: dict):
+    """The pose-encoder settings of a config: known fields, their types and ranges."""
+    from socialpose_core.pose_encoder import POSE_ENCODER_KINDS, PoseEncoderConfig
+
+    known = {f.name for f in attrs.fields(PoseEncoderConfig)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f"config field 'pose_encoder': unknown setting {unknown[0]!r}; it has {', '.join(sorted(known))}")
+    checks = {"kind": _string(POSE_ENCODER_KINDS), "d_pose": _integer(1), "layers": _integer(1),
+              "heads": _integer(1), "ff_mult": _integer(1), "dropout": _number(0)}
+    for name, value in values.items():
+        problem = checks[name](value)
+        if not problem and name == "dropout" and value >= 1:
+            problem = "a number >= 0 and < 1"
+        if problem:
+            raise ConfigError(f"config field 'pose_encoder.{name}': expected {problem}, got {_short(value)}")
+    merged = {**attrs.asdict(PoseEncoderConfig()), **values}
+    if merged["d_pose"] % merged["heads"]:
+        raise ConfigError(f"config field 'pose_encoder': width d_pose={merged['d_pose']} is not divisible by "
+                          f"its heads={merged['heads']}")
+
+
+def check_components(config: TrainConfig, trained: bool = False, max_width: Optional[int] = None):
+    """What the plugins must agree to: a registered backbone, its settings (type and range), a
+    known skeleton and joints it has. ``trained``: the config of a trained model (a checkpoint's),
+    whose skeleton is filled in; ``max_width`` bounds every integer setting (widths, counts)."""
+    from socialpose_core.plugins import PluginError, get_manager
+    from socialpose_core.skeletons import get_skeleton
+
+    try:
+        cls = get_manager().backbone(config.backbone)
+    except PluginError as exc:
+        raise ConfigError(f"config field 'backbone': {exc}") from None
+    check_backbone_config(cls, config.backbone_config, max_width)
+    if max_width is not None:
+        for name, value in config.pose_encoder.items():
+            if _is_int(value) and value > max_width:
+                raise ConfigError(f"config field 'pose_encoder.{name}': expected an integer <= {max_width} "
+                                  f"(the largest stored dimension), got {_short(value)}")
+    if config.pose == "none":
+        return
+    if config.skeleton is None and not trained:
+        return
+    try:
+        skeleton = get_skeleton(config.skeleton)
+    except KeyError as exc:
+        raise ConfigError(f"config field 'skeleton': {exc.args[0]}") from None
+    if config.joints:
+        try:
+            skeleton.indices(list(config.joints) if len(config.joints) > 1 else config.joints[0])
+        except KeyError as exc:
+            raise ConfigError(f"config field 'joints': {exc.args[0]}") from None
+
+
+def check_backbone_config(cls, values: dict, max_width: Optional[int] = None):
+    """A backbone's settings: known names, each of its default's kind (bool, integer >= 0, finite
+    number, string), integers at most ``max_width``; then the backbone's own validators."""
+    fields = {f.name: f for f in attrs.fields(cls.Config)}
+    for name, value in values.items():
+        if name not in fields:
+            raise ConfigError(f"config field 'backbone_config': {cls.name} has no setting {name!r}; "
+                              f"it has {', '.join(sorted(fields)) or 'none'}")
+        default = fields[name].default
+        if isinstance(default, bool):
+            problem = _boolean(value)
+        elif _is_int(default):
+            problem = _integer(0, max_width)(value)
+        elif isinstance(default, float):
+            problem = _number(-math.inf)(value)
+        elif isinstance(default, str):
+            problem = None if isinstance(value, str) else "a string"
+        else:
+            problem = None if value is None or isinstance(value, (str, bool, int, float, list)) else "a JSON value"
+        if problem:
+            raise ConfigError(f"config field 'backbone_config.{name}': expected {problem}, got {_short(value)}")
+    try:
+        cls.from_dict(values)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"config field 'backbone_config': {exc}") from None
 
 
 def resolve_config(backbone_cls, pose: str = "none", budget: str = "small", **overrides) -> TrainConfig:

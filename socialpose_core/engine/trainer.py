@@ -139,6 +139,23 @@ def warm_start(model, config: TrainConfig):
         raise ConfigError(f"--init-from: no plugin can warm-start {config.backbone} (the adapters implement warm_start)")
 
 
+def _check_resumable(ck, config: TrainConfig):
+    """A checkpoint that ``--resume`` may continue: this run's configuration, its position readable.
+
+    A config that is not a valid one is bad metadata (a CheckpointError: the previous checkpoint is
+    tried); a valid but different one means other options (a TrainingError).
+    """
+    ck.resume_state()
+    now = config.to_dict()
+    if ck.config == now:
+        return
+    ck.train_config()
+    diff = ", ".join(f"{k} {ck.config.get(k)!r} vs {now.get(k)!r}" for k in sorted(set(now) | set(ck.config))
+                     if ck.config.get(k) != now.get(k))
+    raise TrainingError(f"--resume: {ck.path} holds {describe_config(ck.config)}, a different configuration "
+                        f"from this run ({diff}); start a new run or resume with the same options")
+
+
 def _average_logs(logs: dict, weight: float, dist) -> dict:
     """A ``training_step``'s logged values as global-batch means (weighted like the gradients)."""
     keys = sorted(logs)
@@ -164,6 +181,14 @@ def _generator(*seeds: int) -> torch.Generator:
 # fragments: AutoBots at batch 64 peaked at twice the memory. At 4 MiB its peak still grew 7.5 %
 # from one epoch to three, at 1 MiB 1 %; step times at 1 and 4 MiB were level (interleaved).
 MMAP_THRESHOLD = 1 << 20
+
+
+def make_optimizers(model, config: TrainConfig) -> tuple[list, list]:
+    """The backbone's optimisers (Adam by default) and a StepLR scheduler for each."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizers = (model.backbone.configure_optimizers(model, config.lr, config.weight_decay) or
+                  [torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)]) if params else []
+    return optimizers, [torch.optim.lr_scheduler.StepLR(o, config.lr_step, config.lr_gamma) for o in optimizers]
 
 
 def release_freed_memory():
@@ -198,9 +223,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
     model = make_model(config)
     backbone = model.backbone
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizers = (backbone.configure_optimizers(model, config.lr, config.weight_decay) or
-                  [torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)]) if params else []
-    schedulers = [torch.optim.lr_scheduler.StepLR(o, config.lr_step, config.lr_gamma) for o in optimizers]
+    optimizers, schedulers = make_optimizers(model, config)
     train_scenes = scenes["train"]
     per_epoch = math.ceil(len(train_scenes) / config.batch_size)
     total = 0 if not params else per_epoch * config.epochs
@@ -211,16 +234,13 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         warm_start(model, config)
 
     if resume:
-        ck = latest_checkpoint(ckdir)
-        if ck is not None:
-            if ck.config != config.to_dict():
-                now = config.to_dict()
-                diff = ", ".join(f"{k} {ck.config.get(k)!r} vs {now.get(k)!r}" for k in sorted(set(now) | set(ck.config))
-                                 if ck.config.get(k) != now.get(k))
-                raise TrainingError(f"--resume: {ck.path} holds {describe_config(ck.config)}, a different configuration "
-                                    f"from this run ({diff}); start a new run or resume with the same options")
+        def use(ck):
+            _check_resumable(ck, config)
             ck.restore(model, optimizers, schedulers, config=config.to_dict())
-            state = ck.train_state
+
+        ck = latest_checkpoint(ckdir, use=use)
+        if ck is not None:
+            state = ck.resume_state()
         if main:  # what a killed writer left behind
             for stale in ckdir.glob(".tmp-*"):
                 stale.unlink(missing_ok=True)
