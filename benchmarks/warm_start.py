@@ -61,6 +61,14 @@ def save_results(results: dict, path: Path):
     os.replace(tmp, path)
 
 
+def run_dir(work: Path, backbone: str, seed: int, phase: str) -> Path:
+    """A phase's resumable run folder; named with the hash of the training code, so a run left by
+    older code is not resumed (or reused as a warm start's source) after a change."""
+    from socialpose_core.engine.code_digest import training_code_digest
+
+    return work / f"{backbone}-s{seed}-{phase}-{training_code_digest(backbone)}"
+
+
 def run_row(phase, backbone, seed, steps, budget, data_options, scenes, work: Path) -> dict:
     import attrs
 
@@ -70,7 +78,7 @@ def run_row(phase, backbone, seed, steps, budget, data_options, scenes, work: Pa
     from socialpose_core.plugins import get_manager
 
     cls = get_manager().backbone(backbone)
-    source = work / f"{backbone}-s{seed}-traj"
+    source = run_dir(work, backbone, seed, "traj")
     pose = "none" if phase.startswith("traj") else "3d"
     config = resolve_config(cls, pose=pose, budget=budget, data="synthetic", data_options=data_options,
                             max_steps=2 * steps if phase == "traj_2x" else steps, seed=seed)
@@ -84,7 +92,7 @@ def run_row(phase, backbone, seed, steps, budget, data_options, scenes, work: Pa
         model.eval()
         trained_steps = 0
     else:
-        out = work / f"{backbone}-s{seed}-{phase}"
+        out = run_dir(work, backbone, seed, phase)
         result = train(config, scenes, out, resume=True)
         model, config, trained_steps = result.model, result.config, result.steps
     seconds = time.perf_counter() - start
@@ -186,7 +194,7 @@ def main(argv=None):
                 key = f"{backbone}/{seed}/{phase}/{args.steps}/{args.budget}"
                 if key in results:
                     continue
-                source_missing = not (work / f"{backbone}-s{seed}-traj" / "checkpoints" / "best.safetensors").is_file()
+                source_missing = not (run_dir(work, backbone, seed, "traj") / "checkpoints" / "best.safetensors").is_file()
                 if dataset is None:
                     dataset = load_dataset("synthetic", data_options)
                 cls = get_manager().backbone(backbone)

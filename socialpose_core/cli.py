@@ -7,6 +7,7 @@ import contextlib
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 from typing import List, Optional
 
@@ -40,11 +41,18 @@ def _user_error_types():
             FileNotFoundError)
 
 
+def _warning_line(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr if file is None else file)
+
+
 @contextlib.contextmanager
 def user_errors():
-    """Known mistakes and bad input become one line on stderr and exit status 2."""
+    """Known mistakes and bad input become one line on stderr and exit status 2; a warning
+    (e.g. a damaged checkpoint skipped under --resume) is one line too."""
     try:
-        yield
+        with warnings.catch_warnings():
+            warnings.showwarning = _warning_line
+            yield
     except KeyboardInterrupt:
         typer.echo("interrupted; resume with --resume", err=True)
         raise typer.Exit(130)

@@ -60,6 +60,50 @@ def test_cached_models_are_loaded_not_retrained(out):
     assert all(m["cached"] for m in info["models"].values())
 
 
+def test_a_model_cached_before_a_code_change_is_not_reused_after_it(tmp_path, monkeypatch):
+    from socialpose_core.engine import code_digest
+    from socialpose_core.experiments.common import Context
+
+    ctx = Context("main", data_options=SMALL, budget="smoke", out=tmp_path, backbone=FAST, say=lambda _: None)
+    config = ctx.config(pose="none")
+    first = ctx.train(config, "a")
+    assert not first.cached and ctx.train(config, "a").cached
+    monkeypatch.setattr(code_digest, "training_code_digest", lambda backbone: "other code")
+    again = ctx.train(config, "a")
+    assert not again.cached and again.folder != first.folder
+
+
+def test_the_code_digest_covers_what_trains_the_model(tmp_path, monkeypatch):
+    from socialpose_core.engine.code_digest import source_digest, training_code_digest, training_modules
+
+    modules = training_modules(FAST)
+    for name in ("socialpose_core.engine", "socialpose_core.pose_encoder", "socialpose_core.losses",
+                 "socialpose_core.batch", "socialpose_adapters", "socialpose_plugin_lstm"):
+        assert name in modules
+    assert training_code_digest(FAST) == source_digest(modules)
+    package = tmp_path / "fakepkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "model.py").write_text("WIDTH = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    before = source_digest(["fakepkg"])
+    (package / "model.py").write_text("WIDTH = 2\n")
+    assert source_digest(["fakepkg"]) != before
+
+
+def test_warm_start_benchmark_runs_are_named_by_the_code(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    from socialpose_core.engine.code_digest import training_code_digest
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "warm_start.py"
+    spec = importlib.util.spec_from_file_location("warm_start_bench", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.run_dir(tmp_path, FAST, 0, "traj").name == f"{FAST}-s0-traj-{training_code_digest(FAST)}"
+
+
 def test_unknown_experiment_is_an_error(tmp_path):
     with pytest.raises(ConfigError, match="expected one of"):
         run_experiment("tables", out=tmp_path)

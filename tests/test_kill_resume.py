@@ -90,3 +90,157 @@ def test_a_truncated_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, 
     for (key, x), (_, y) in zip(full.model.state_dict().items(), resumed.model.state_dict().items()):
         assert torch.equal(x, y), key
     assert resumed.history == full.history
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(scenes, tmp_path_factory):
+    return train(_config(), scenes, tmp_path_factory.mktemp("uninterrupted"))
+
+
+def _interrupted(scenes, folder, at=5):
+    def stop(step, total, logs):
+        if step == at:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(_config(), scenes, folder, progress=stop)
+    return rolling_paths(folder / "checkpoints")
+
+
+def _signed_edit(path, field, change):
+    """Rewrite ``path`` with its JSON metadata ``field`` changed by ``change`` and the checksum recomputed."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from socialpose_core.engine.checkpoint import checksum
+
+    with safe_open(str(path), framework="pt") as f:
+        tensors, meta = {k: f.get_tensor(k) for k in f.keys()}, dict(f.metadata())
+    value = json.loads(meta[field])
+    change(value)
+    meta[field] = json.dumps(value)
+    meta["checksum"] = checksum(tensors, meta)
+    save_file(tensors, str(path), metadata=meta)
+
+
+def _edit_bytes(path, old: bytes, new: bytes):
+    """An edit of the file's header (a metadata value), its checksum left as it was."""
+    data = path.read_bytes()
+    assert old in data
+    path.write_bytes(data.replace(old, new, 1))
+
+
+DAMAGE = {
+    "edited, checksum not updated": (lambda p: _edit_bytes(p, b'\\"lr\\": 0.001', b'\\"lr\\": 0.002'), "checksum mismatch"),
+    "config out of range": (lambda p: _signed_edit(p, "config", lambda c: c["backbone_config"].update(hidden=-1)),
+                            "backbone_config.hidden"),
+    "config not a config": (lambda p: _signed_edit(p, "config", lambda c: c.update(pose="4d")), "config field 'pose'"),
+    "training position": (lambda p: _signed_edit(p, "train_state", lambda s: s.update(step=-1)), "train_state.step"),
+    "optimiser state": (lambda p: _signed_edit(p, "optimizers", lambda o: o[0]["param_groups"][0].update(lr="x")),
+                        "optimizers[0]"),
+}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGE))
+def test_a_newest_checkpoint_with_bad_metadata_falls_back_to_the_previous_one(tmp_path, scenes, uninterrupted, damage):
+    spoil, words = DAMAGE[damage]
+    newest, older = _interrupted(scenes, tmp_path / "cut")
+    spoil(newest)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        resumed = train(_config(), scenes, tmp_path / "cut", resume=True)
+    messages = [str(w.message) for w in caught if newest.name in str(w.message)]
+    assert len(messages) == 1 and words in messages[0] and messages[0].endswith("using the previous checkpoint"), messages
+    assert "\n" not in messages[0]
+    for (key, x), (_, y) in zip(uninterrupted.model.state_dict().items(), resumed.model.state_dict().items()):
+        assert torch.equal(x, y), key
+    assert resumed.history == uninterrupted.history
+
+
+def test_with_every_checkpoint_damaged_the_run_starts_afresh(tmp_path, scenes, uninterrupted):
+    paths = _interrupted(scenes, tmp_path / "cut")
+    for path in paths:
+        _signed_edit(path, "train_state", lambda s: s.update(epoch="first"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        resumed = train(_config(), scenes, tmp_path / "cut", resume=True)
+    assert str(caught[-1].message).endswith("no earlier checkpoint: starting afresh")
+    assert resumed.history == uninterrupted.history
+
+
+def test_a_valid_but_different_config_is_still_refused_not_skipped(tmp_path, scenes):
+    from socialpose_core.engine.trainer import TrainingError
+
+    newest, _ = _interrupted(scenes, tmp_path / "cut")
+    _signed_edit(newest, "config", lambda c: c.update(lr=0.5))
+    with pytest.raises(TrainingError, match="different configuration.*lr 0.5 vs 0.001"):
+        train(_config(), scenes, tmp_path / "cut", resume=True)
+
+
+def test_the_cli_says_it_in_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from socialpose_core.cli import app
+
+    args = ["train", "--budget", "smoke", "--max-steps", "4", "--checkpoint-every", "1", "--pose", "none",
+            "--data-opt", "train=16", "--data-opt", "val=8", "--data-opt", "test=8", "--out", str(tmp_path), "--name", "r"]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    newest = rolling_paths(tmp_path / "r" / "baseline" / "checkpoints")[0]
+    _signed_edit(newest, "config", lambda c: c.update(batch_size=0))
+    result = CliRunner().invoke(app, args + ["--resume"])
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.output.splitlines() if newest.name in line]
+    assert len(lines) == 1 and lines[0].startswith("warning: ") and "config field 'batch_size'" in lines[0], result.output
+    assert "Warning" not in result.output and "warnings.warn" not in result.output
+
+
+# -- which folder --resume continues --------------------------------------------------------
+
+def _run(folder, age):
+    (folder / "baseline" / "checkpoints").mkdir(parents=True)
+    file = folder / "baseline" / "checkpoints" / "last-00000002.safetensors"
+    file.write_bytes(b"x")
+    for path in (file, file.parent, file.parent.parent, folder):
+        os.utime(path, (time.time() - age, time.time() - age))
+    return folder
+
+
+def test_resume_without_a_name_picks_the_run_that_wrote_last(tmp_path):
+    from socialpose_core.engine.run import run_folder
+
+    slug = "vanilla_lstm-3d-synthetic-small"
+    assert run_folder(tmp_path, None, slug, resume=True) == tmp_path / slug  # nothing yet: a new run
+    _run(tmp_path / slug, age=300)  # finished long ago
+    killed = _run(tmp_path / f"{slug}-2", age=10)  # killed a moment ago
+    _run(tmp_path / f"{slug}-x", age=0)  # another name
+    _run(tmp_path / f"{slug}-2-3", age=0)
+    assert run_folder(tmp_path, None, slug, resume=True) == killed
+    assert run_folder(tmp_path, None, slug, resume=False) == tmp_path / f"{slug}-3"
+    os.utime(tmp_path / slug / "baseline" / "checkpoints" / "last-00000002.safetensors")  # the base run wrote since
+    assert run_folder(tmp_path, None, slug, resume=True) == tmp_path / slug
+    assert run_folder(tmp_path, "mine", slug, resume=True) == tmp_path / "mine"
+
+
+def test_resume_without_a_name_continues_the_killed_second_run(tmp_path):
+    from socialpose_core.engine.run import compare
+
+    options = dict(pose="none", budget="smoke", data_options={"train": "24", "val": "8", "test": "8"}, root=tmp_path,
+                   checkpoint_every=2)
+    first = compare("vanilla_lstm", say=lambda _: None, **options)
+    finished = (first.folder / "metrics.json").stat().st_mtime_ns
+
+    def stopper(label):
+        def stop(step, total, logs):
+            if step == 3:
+                raise KeyboardInterrupt
+        return stop
+
+    with pytest.raises(KeyboardInterrupt):
+        compare("vanilla_lstm", say=lambda _: None, progress=stopper, **options)
+    killed = first.folder.with_name(first.folder.name + "-2")
+    assert rolling_paths(killed / "baseline" / "checkpoints") and not (killed / "metrics.json").exists()
+    said = []
+    resumed = compare("vanilla_lstm", resume=True, say=said.append, **options)
+    assert resumed.folder == killed and (killed / "metrics.json").is_file()
+    assert (first.folder / "metrics.json").stat().st_mtime_ns == finished
+    assert said[0] == f"--resume: continuing {killed}, the most recent run of {first.folder.name}"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import glob
 import json
 import re
 import time
@@ -49,17 +50,43 @@ class RunResult:
 
 
 def run_folder(root, name: Optional[str], default: str, resume: bool) -> Path:
-    """runs/<name>; a new default name never overwrites an earlier run (a -2, -3 … suffix)."""
+    """runs/<name>; a new default name never overwrites an earlier run (a -2, -3 … suffix).
+
+    ``resume`` without a name continues the most recent run of this configuration: of the folders
+    ``<default>``, ``<default>-2``, … the one that last wrote a file (a killed run's newest
+    checkpoint is younger than anything its finished predecessors wrote); equal times go to the
+    higher number.
+    """
     root = Path(root)
     if name:
         folder = root / name
         if folder.exists() and not resume and any(folder.iterdir()):
             raise ConfigError(f"--name {name}: {folder} already holds a run; pass --resume to continue it or pick another name")
         return folder
+    if resume:
+        runs = series(root, default)
+        return max(runs, key=lambda item: (_last_written(item[1]), item[0]))[1] if runs else root / default
     folder, i = root / default, 2
-    while folder.exists() and not resume:
+    while folder.exists():
         folder, i = root / f"{default}-{i}", i + 1
     return folder
+
+
+def series(root: Path, default: str) -> list[tuple[int, Path]]:
+    """(number, folder) of the existing runs named ``default`` (number 1) and ``default-<n>``."""
+    pattern = re.compile(re.escape(default) + r"(?:-(\d+))?")
+    found = []
+    for folder in root.glob(f"{glob.escape(default)}*") if root.is_dir() else ():
+        match = pattern.fullmatch(folder.name)
+        if match and folder.is_dir():
+            found.append((int(match.group(1) or 1), folder))
+    return sorted(found)
+
+
+def _last_written(folder: Path) -> float:
+    times = [folder.stat().st_mtime]
+    times += [p.stat().st_mtime for p in folder.rglob("*") if p.is_file()]
+    return max(times)
 
 
 def load_data(data: str, options: dict):
@@ -115,6 +142,8 @@ def compare(
     slug = re.sub(r"[^A-Za-z0-9_.-]+", "-", f"{cls.name}-{pose}-{data.partition(':')[0]}-{budget}")
     def make_folder():
         folder = run_folder(root, name, slug, resume)
+        if resume and not name and folder.exists():
+            say(f"--resume: continuing {folder}, the most recent run of {slug}")
         folder.mkdir(parents=True, exist_ok=True)
         return folder
 

@@ -1,7 +1,7 @@
 """What every experiment shares: the data, training with a model cache, evaluation (optionally on
 corrupted pose), table formatting and the report folder.
 
-Trained models are cached in ``<out>/_models/<backbone>-<pose>-<hash of the config>/`` (a
+Trained models are cached in ``<out>/_models/<backbone>-<pose>-<hash of the config and code>/`` (a
 ``done.json`` beside the checkpoints marks a finished one), so experiments that need the same
 model (AutoBots with and without 3D pose appear in most tables) train it once, and a killed
 experiment resumes: finished models load, an unfinished one resumes from its last checkpoint.
@@ -76,12 +76,15 @@ def markdown_table(header: list, rows: list) -> str:
 
 
 def config_digest(config: TrainConfig) -> str:
-    """A short hash of what a config trains; pose-encoder settings are expanded to all their fields,
-    so ``{"kind": "transformer"}`` and ``{}`` (the default) name the same model."""
+    """A short hash of what a config trains and of the code that trains it (``training_code_digest``:
+    a model cached before a code change is not reused after it); pose-encoder settings are expanded
+    to all their fields, so ``{"kind": "transformer"}`` and ``{}`` (the default) name the same model."""
+    from socialpose_core.engine.code_digest import training_code_digest
     from socialpose_core.pose_encoder import PoseEncoderConfig
 
     values = config.to_dict()
     values["pose_encoder"] = attrs.asdict(PoseEncoderConfig(**values["pose_encoder"]))
+    values["code"] = training_code_digest(config.backbone)
     return hashlib.sha1(json.dumps(values, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
@@ -194,7 +197,7 @@ class Context:
     def train(self, config: TrainConfig, label: str) -> Trained:
         """The model ``config`` describes: loaded from the cache or trained (and cached)."""
         from socialpose_core.engine.checkpoint import BEST, Checkpoint
-        from socialpose_core.engine.trainer import make_model, train
+        from socialpose_core.engine.trainer import train
 
         digest = config_digest(config)
         folder = self.models_dir / f"{config.backbone}-{config.pose}-{digest}"
@@ -202,10 +205,7 @@ class Context:
         what = f"{display(config.backbone)} ({POSE_TEXT[config.pose]})"
         if done.is_file() and not self.retrain:
             info = json.loads(done.read_text())
-            resolved = TrainConfig.from_dict(info["config"])
-            model = make_model(resolved)
-            Checkpoint(folder / "checkpoints" / BEST).restore(model, config=resolved.to_dict())
-            model.eval()
+            resolved, model = Checkpoint(folder / "checkpoints" / BEST).build_model()
             trained = Trained(label, model, resolved, info["steps"], info["seconds"], True, folder)
             self.say(f"[{self.name}] {label}: {what} from the cache ({folder.name})")
         else:

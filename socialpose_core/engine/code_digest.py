@@ -1,0 +1,72 @@
+"""A hash of the code that trains a model, for the caches that keep trained models.
+
+A cache keyed by the config alone would hand back a model trained by older code. The digest
+covers the source files of the engine, the batch and feature contracts, the pose encoder, the
+losses and metrics, the skeletons, the training-time pose corruption, the plugin packages that
+build models (the ``build_model`` hook: the adapters) and the package of the backbone itself.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib
+import inspect
+import sys
+from pathlib import Path
+
+TRAINING_MODULES = (
+    "socialpose_core.engine", "socialpose_core.batch", "socialpose_core.features", "socialpose_core.modules",
+    "socialpose_core.backbone", "socialpose_core.pose_encoder", "socialpose_core.losses", "socialpose_core.metrics",
+    "socialpose_core.skeletons", "socialpose_core.experiments.corruption",
+)
+
+
+def _package_of(module_name: str) -> str:
+    """The package a module belongs to (the module itself when it is a package or stands alone)."""
+    module = sys.modules.get(module_name) or importlib.import_module(module_name)
+    if hasattr(module, "__path__") or "." not in module_name:
+        return module_name
+    return module_name.rpartition(".")[0]
+
+
+def _sources(module_name: str) -> list[tuple[str, Path]]:
+    """(name relative to the module's top folder, path) of the module's file, or every .py under a package."""
+    module = sys.modules.get(module_name) or importlib.import_module(module_name)
+    file = getattr(module, "__file__", None)
+    if file is None:
+        return []
+    file = Path(file)
+    if not hasattr(module, "__path__"):
+        return [(module_name, file)]
+    return [(f"{module_name}/{p.relative_to(file.parent).as_posix()}", p) for p in sorted(file.parent.rglob("*.py"))]
+
+
+def training_modules(backbone: str) -> list[str]:
+    """The modules and packages whose source trains ``backbone``'s models."""
+    from socialpose_core.plugins import get_manager
+
+    manager = get_manager()
+    modules = set(TRAINING_MODULES)
+    modules.add(_package_of(manager.backbone(backbone).__module__))
+    for impl in manager.pm.hook.build_model.get_hookimpls():
+        owner = impl.plugin if inspect.ismodule(impl.plugin) else inspect.getmodule(type(impl.plugin))
+        if owner is not None:
+            modules.add(_package_of(owner.__name__))
+    return sorted(modules)
+
+
+def source_digest(module_names) -> str:
+    """12 hex digits of SHA-256 over the source files of ``module_names`` (packages: every .py in them)."""
+    files = dict(item for name in module_names for item in _sources(name))
+    h = hashlib.sha256()
+    for name in sorted(files):
+        data = files[name].read_bytes()
+        h.update(f"{name} {len(data)}\n".encode() + data)
+    return h.hexdigest()[:12]
+
+
+@functools.lru_cache(maxsize=None)
+def training_code_digest(backbone: str) -> str:
+    """The digest of the code that trains ``backbone``'s models (computed once per process)."""
+    return source_digest(training_modules(backbone))
