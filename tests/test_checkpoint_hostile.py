@@ -280,3 +280,39 @@ def test_random_values_in_random_fields(tmp_path_factory, pristine, data):
         head, _, rest = field.partition(".")
         meta[head] = json.dumps(_set(json.loads(meta[head]), rest, value))
     _outcome(_write(tmp_path_factory.mktemp("random") / "random.safetensors", tensors, meta), resume=True)
+
+
+def _backbones():
+    from socialpose_core.plugins import get_manager
+
+    return sorted(get_manager().backbones)
+
+
+@pytest.mark.parametrize("backbone", _backbones())
+def test_every_backbones_own_checkpoints_pass_the_checks(tmp_path, backbone):
+    """The bounds refuse no real model: each backbone's smoke checkpoint loads, and at its full size
+    (built on the meta device) every integer setting lies within the bound its weights give."""
+    import torch
+
+    from socialpose_core.engine.checkpoint import save_checkpoint
+    from socialpose_core.engine.config import check_components, resolve_config
+    from socialpose_core.plugins import get_manager
+
+    for pose in ("none", "3d"):
+        config = smoke_config(backbone, pose)
+        path = tmp_path / f"{pose}.safetensors"
+        save_checkpoint(path, make_model(config), config=config.to_dict(), train_state={})
+        assert Checkpoint(path).build_model()[0] == config
+        full = attrs.evolve(resolve_config(get_manager().backbone(backbone), pose=pose, budget="paper"),
+                            obs_len=9, pred_len=12, skeleton=config.skeleton)
+        with torch.device("meta"):
+            shapes = [t.shape for t in make_model(full).state_dict().values() if t.numel()]
+        check_components(full, trained=True, max_width=max([max(s) for s in shapes] + [4096]))
+
+
+def test_a_warm_start_from_a_crafted_checkpoint_is_refused(tmp_path, weights_only):
+    source = _doctor(tmp_path, weights_only, "config.backbone_config.hidden", 4096)
+    config = attrs.evolve(smoke_config("vanilla_lstm", "3d"), init_from=str(source))
+    data = random_scenes(8, seed=1)
+    with pytest.raises(CheckpointError, match="larger than the weights it stores"):
+        train(config, {"train": data, "val": data, "test": data}, tmp_path / "warm")

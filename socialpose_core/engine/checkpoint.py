@@ -175,7 +175,7 @@ class Checkpoint:
 
     def _max_width(self) -> int:
         """The largest integer setting a config may hold: the largest stored dimension (or 4096)."""
-        dims = [max(t.shape) for t in self.tensors.values() if t.ndim]
+        dims = [max(t.shape) for t in self.tensors.values() if t.ndim and t.numel()]  # an empty tensor's shape costs nothing
         return max(dims + [4096])
 
     def build_model(self, config=None):

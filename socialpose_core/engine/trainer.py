@@ -127,6 +127,7 @@ def warm_start(model, config: TrainConfig):
     from socialpose_core.plugins import get_manager
 
     ck = Checkpoint(resolve_checkpoint_path(config.init_from))
+    ck.build_model()  # its config checked and its model built once, bounded by the weights it stores
     source = ck.config
     if source.get("backbone") != config.backbone or source.get("pose") != "none" or config.pose == "none":
         raise ConfigError(f"--init-from {config.init_from}: it holds {describe_config(source)}; a warm start loads a "
