@@ -7,6 +7,7 @@ exception. The metadata is covered by the checksum, so these files are doctored 
 
 import json
 import math
+import os
 
 import attrs
 import pytest
@@ -268,17 +269,32 @@ JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st
                     max_leaves=6)
 
 
-@settings(max_examples=40, derandomize=True, deadline=None, suppress_health_check=list(HealthCheck))
+def _group_settings(meta) -> list[str]:
+    return [f"optimizers.{k}" for k in json.loads(meta["optimizers"])[0]["param_groups"][0]]
+
+
+# SOCIALPOSE_HOSTILE_EXAMPLES=2000 for a longer run; the default keeps the suite fast
+@settings(max_examples=int(os.environ.get("SOCIALPOSE_HOSTILE_EXAMPLES", 40)), derandomize=True, deadline=None,
+          suppress_health_check=list(HealthCheck))
 @given(data=st.data())
 def test_random_values_in_random_fields(tmp_path_factory, pristine, data):
-    fields = [f"config.{f}" for f in _config_fields()] + [f"train_state.{k}" for k in
-                                                          ("epoch", "batch", "step", "best_val", "validated_at", "history")]
-    edits = data.draw(st.lists(st.tuples(st.sampled_from(fields), JSON | st.just(MISSING)), min_size=1, max_size=3))
     tensors, meta = pristine
+    fields = ([f"config.{f}" for f in _config_fields()] + _group_settings(meta) + ["optimizers", "schedulers", "train_state"]
+              + [f"train_state.{k}" for k in ("epoch", "batch", "step", "best_val", "validated_at", "history")]
+              + [f"schedulers.{k}" for k in json.loads(meta["schedulers"])[0]])
+    edits = data.draw(st.lists(st.tuples(st.sampled_from(fields), JSON | st.just(MISSING)), min_size=1, max_size=3))
     meta = dict(meta)
     for field, value in edits:
         head, _, rest = field.partition(".")
-        meta[head] = json.dumps(_set(json.loads(meta[head]), rest, value))
+        if not rest:
+            meta[head] = json.dumps(None if value is MISSING else value)
+        elif head in ("optimizers", "schedulers"):  # a setting of the first parameter group / scheduler
+            plain = json.loads(meta[head])
+            target = plain[0]["param_groups"][0] if head == "optimizers" else plain[0]
+            target.pop(rest, None) if value is MISSING else target.__setitem__(rest, value)
+            meta[head] = json.dumps(plain)
+        else:
+            meta[head] = json.dumps(_set(json.loads(meta[head]), rest, value))
     _outcome(_write(tmp_path_factory.mktemp("random") / "random.safetensors", tensors, meta), resume=True)
 
 

@@ -168,6 +168,27 @@ def test_with_every_checkpoint_damaged_the_run_starts_afresh(tmp_path, scenes, u
     assert resumed.history == uninterrupted.history
 
 
+def test_a_refusal_after_the_weights_were_loaded_leaves_no_trace(tmp_path, scenes, uninterrupted, monkeypatch):
+    _interrupted(scenes, tmp_path / "cut")
+
+    calls, load = [], torch.optim.Adam.load_state_dict
+
+    def refuse(self, state):  # the two checkpoints' states (after their weights were loaded); not the fresh one
+        calls.append(1)
+        if len(calls) <= 2:
+            raise ValueError("loaded group has a different size")
+        load(self, state)
+
+    monkeypatch.setattr(torch.optim.Adam, "load_state_dict", refuse)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        resumed = train(_config(), scenes, tmp_path / "cut", resume=True)
+    assert "optimiser state does not fit" in str(caught[0].message)
+    assert str(caught[-1].message).endswith("starting afresh")
+    for (key, x), (_, y) in zip(uninterrupted.model.state_dict().items(), resumed.model.state_dict().items()):
+        assert torch.equal(x, y), key
+
+
 def test_a_valid_but_different_config_is_still_refused_not_skipped(tmp_path, scenes):
     from socialpose_core.engine.trainer import TrainingError
 

@@ -20,7 +20,8 @@ import torch
 
 from socialpose_core.batch import augment_rotation, collate
 from socialpose_core.engine import distributed
-from socialpose_core.engine.checkpoint import BEST, Checkpoint, latest_checkpoint, save_checkpoint, save_rolling
+from socialpose_core.engine.checkpoint import (BEST, Checkpoint, latest_checkpoint, rolling_paths, save_checkpoint,
+                                               save_rolling)
 from socialpose_core.engine.config import ConfigError, TrainConfig
 from socialpose_core.experiments.corruption import apply_pose_corruption
 from socialpose_core.pose_encoder import PoseEncoderConfig
@@ -140,6 +141,21 @@ def warm_start(model, config: TrainConfig):
         raise ConfigError(f"--init-from: no plugin can warm-start {config.backbone} (the adapters implement warm_start)")
 
 
+def _snapshot(model, optimizers, schedulers) -> tuple:
+    import copy
+
+    return copy.deepcopy((model.state_dict(), [o.state_dict() for o in optimizers], [s.state_dict() for s in schedulers]))
+
+
+def _load_snapshot(snapshot, model, optimizers, schedulers):
+    weights, optimizer_states, scheduler_states = snapshot
+    model.load_state_dict(weights)
+    for o, state in zip(optimizers, optimizer_states):
+        o.load_state_dict(state)
+    for s, state in zip(schedulers, scheduler_states):
+        s.load_state_dict(state)
+
+
 def _check_resumable(ck, config: TrainConfig):
     """A checkpoint that ``--resume`` may continue: this run's configuration, its position readable.
 
@@ -235,6 +251,8 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         warm_start(model, config)
 
     if resume:
+        fresh = _snapshot(model, optimizers, schedulers) if rolling_paths(ckdir) else None
+
         def use(ck):
             _check_resumable(ck, config)
             ck.restore(model, optimizers, schedulers, config=config.to_dict())
@@ -242,6 +260,8 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         ck = latest_checkpoint(ckdir, use=use)
         if ck is not None:
             state = ck.resume_state()
+        elif fresh is not None:  # every checkpoint refused: start as a new run, whatever a refusal left loaded
+            _load_snapshot(fresh, model, optimizers, schedulers)
         if main:  # what a killed writer left behind
             for stale in ckdir.glob(".tmp-*"):
                 stale.unlink(missing_ok=True)
