@@ -157,12 +157,17 @@ OPTIMIZER_EDITS = {
     "tensor of another shape": lambda o: o[0]["state"]["0"].__setitem__("exp_avg", {"tensor": o[0]["state"]["1"]["exp_avg"]["tensor"]}),
     "tensor name not a string": lambda o: o[0]["state"]["0"].__setitem__("exp_avg", {"tensor": 5}),
     "step a string": lambda o: o[0]["state"]["0"].__setitem__("step", "x"),
+    "an entry removed": lambda o: o[0]["state"]["0"].pop("exp_avg"),
+    "a unicode digit": lambda o: o[0]["state"].__setitem__("²", {}),
+    "an integer tensor": lambda o: o[0]["state"]["0"].__setitem__("exp_avg", {"tensor": "ints"}),
 }
 
 
 @pytest.mark.parametrize("edit", sorted(OPTIMIZER_EDITS))
 def test_optimizer_state_edits_are_refused(tmp_path, pristine, edit):
     tensors, meta = pristine
+    first = json.loads(meta["optimizers"])[0]["state"]["0"]["exp_avg"]["tensor"]
+    tensors = {**tensors, "ints": tensors[first].long()}
     meta = {**meta, "optimizers": json.dumps(_optimizer(meta, OPTIMIZER_EDITS[edit]))}
     assert _outcome(_write(tmp_path / "opt.safetensors", tensors, meta), resume=True) == "refused"
 
@@ -285,17 +290,26 @@ def test_random_values_in_random_fields(tmp_path_factory, pristine, data):
     edits = data.draw(st.lists(st.tuples(st.sampled_from(fields), JSON | st.just(MISSING)), min_size=1, max_size=3))
     meta = dict(meta)
     for field, value in edits:
-        head, _, rest = field.partition(".")
-        if not rest:
-            meta[head] = json.dumps(None if value is MISSING else value)
-        elif head in ("optimizers", "schedulers"):  # a setting of the first parameter group / scheduler
-            plain = json.loads(meta[head])
-            target = plain[0]["param_groups"][0] if head == "optimizers" else plain[0]
-            target.pop(rest, None) if value is MISSING else target.__setitem__(rest, value)
-            meta[head] = json.dumps(plain)
-        else:
-            meta[head] = json.dumps(_set(json.loads(meta[head]), rest, value))
+        try:
+            meta = _edited(meta, field, value)
+        except (TypeError, KeyError, IndexError, AttributeError):  # an earlier edit replaced the structure
+            continue
     _outcome(_write(tmp_path_factory.mktemp("random") / "random.safetensors", tensors, meta), resume=True)
+
+
+def _edited(meta: dict, field: str, value) -> dict:
+    meta = dict(meta)
+    head, _, rest = field.partition(".")
+    if not rest:
+        meta[head] = json.dumps(None if value is MISSING else value)
+    elif head in ("optimizers", "schedulers"):  # a setting of the first parameter group / scheduler
+        plain = json.loads(meta[head])
+        target = plain[0]["param_groups"][0] if head == "optimizers" else plain[0]
+        target.pop(rest, None) if value is MISSING else target.__setitem__(rest, value)
+        meta[head] = json.dumps(plain)
+    else:
+        meta[head] = json.dumps(_set(json.loads(meta[head]), rest, value))
+    return meta
 
 
 def _backbones():

@@ -20,6 +20,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import tempfile
 import warnings
 from pathlib import Path
@@ -28,6 +29,8 @@ from typing import Callable, Optional
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
+
+from socialpose_core.engine.config import is_finite_number, short_repr
 
 FORMAT = "socialpose-checkpoint-2"
 LEGACY_FORMAT = "socialpose-checkpoint-1"  # checksum over the tensors alone
@@ -131,7 +134,7 @@ class Checkpoint:
             raise CheckpointError(f"{self.path}: not a readable safetensors file ({_one_line(exc)})") from None
         self.format = meta.get("format")
         if self.format not in (FORMAT, LEGACY_FORMAT):
-            raise CheckpointError(f"{self.path}: not a socialpose checkpoint (format {_short(self.format)}, expected {FORMAT})")
+            raise CheckpointError(f"{self.path}: not a socialpose checkpoint (format {short_repr(self.format)}, expected {FORMAT})")
         if "checksum" not in meta:
             raise CheckpointError(f"{self.path}: metadata field 'checksum' is missing")
         if meta["checksum"] != checksum(self.tensors, meta if self.format == FORMAT else None):
@@ -212,13 +215,13 @@ class Checkpoint:
         for key, low in (("epoch", 0), ("batch", 0), ("step", 0), ("validated_at", -1)):
             value = state.get(key)
             if not (isinstance(value, int) and not isinstance(value, bool) and low <= value < 2**63):
-                raise self.error(f"metadata field 'train_state.{key}': expected an integer >= {low}, got {_short(value)}")
+                raise self.error(f"metadata field 'train_state.{key}': expected an integer >= {low}, got {short_repr(value)}")
         best = state.get("best_val", "missing")
-        if not (best is None or _is_number(best) or best == math.inf):  # inf: validated on no scenes
-            raise self.error(f"metadata field 'train_state.best_val': expected a number or null, got {_short(best)}")
+        if not (best is None or is_finite_number(best) or best == math.inf):  # inf: validated on no scenes
+            raise self.error(f"metadata field 'train_state.best_val': expected a number or null, got {short_repr(best)}")
         history = state.get("history")
         if not (isinstance(history, list) and all(isinstance(h, dict) for h in history)):
-            raise self.error(f"metadata field 'train_state.history': expected a list of objects, got {_short(history)}")
+            raise self.error(f"metadata field 'train_state.history': expected a list of objects, got {short_repr(history)}")
         return state
 
     def restore(self, model, optimizers=(), schedulers=(), config: Optional[dict] = None):
@@ -267,21 +270,26 @@ class Checkpoint:
             if not isinstance(saved, dict) or set(saved) != set(mine):
                 raise self.error(f"{where}: a parameter group's settings are not {sorted(mine)}")
             if saved["params"] != mine["params"]:
-                raise self.error(f"{where}: a parameter group lists other parameters ({_short(saved['params'])})")
+                raise self.error(f"{where}: a parameter group lists other parameters ({short_repr(saved['params'])})")
             for key, value in saved.items():
                 if key != "params" and not _same_kind(value, mine[key], non_negative=True):
-                    raise self.error(f"{where}: setting {key!r} is {_short(value)}, expected the kind of {_short(mine[key])}")
+                    raise self.error(f"{where}: setting {key!r} is {short_repr(value)}, expected the kind of {short_repr(mine[key])}")
             shapes.update({i: tuple(p.shape) for i, p in zip(mine["params"], group["params"])})
+        kinds = set()
         for param_id, entry in plain["state"].items():
-            if not (param_id.isdigit() and int(param_id) in shapes and isinstance(entry, dict)):
-                raise self.error(f"{where}: state for unknown parameter {_short(param_id)}")
+            if not (re.fullmatch("[0-9]+", param_id) and int(param_id) in shapes and isinstance(entry, dict)):
+                raise self.error(f"{where}: state for unknown parameter {short_repr(param_id)}")
+            kinds.add(tuple(sorted(entry)))
+            if len(kinds) > 1:
+                raise self.error(f"{where}: its parameters' states hold different entries ({' vs '.join(map(str, kinds))})")
             for key, value in entry.items():
                 if isinstance(value, dict):
                     tensor = self.tensors.get(value.get("tensor")) if isinstance(value.get("tensor"), str) else None
-                    if tensor is None or not (tensor.numel() == 1 or tuple(tensor.shape) == shapes[int(param_id)]):
-                        raise self.error(f"{where}: state {key!r} of parameter {param_id} names no tensor of its shape")
+                    if (tensor is None or not tensor.is_floating_point()
+                            or not (tensor.numel() == 1 or tuple(tensor.shape) == shapes[int(param_id)])):
+                        raise self.error(f"{where}: state {key!r} of parameter {param_id} names no float tensor of its shape")
                 elif not (value is None or isinstance(value, bool) or _same_kind(value, 0.0)):
-                    raise self.error(f"{where}: state {key!r} of parameter {param_id} is {_short(value)}")
+                    raise self.error(f"{where}: state {key!r} of parameter {param_id} is {short_repr(value)}")
         return _join_optimizer(plain, self.tensors)
 
     def _scheduler_state(self, index: int, scheduler) -> dict:
@@ -293,40 +301,28 @@ class Checkpoint:
             raise self.error(f"{where}: expected an object with {', '.join(sorted(own))}")
         for key, value in saved.items():
             position = key in ("last_epoch", "_step_count")  # the only counters; the rest are its settings
-            if position and not (isinstance(value, int) and not isinstance(value, bool) and value >= -1):
-                raise self.error(f"{where}: {key} is {_short(value)}, expected an integer >= -1")
+            if position and not (isinstance(value, int) and not isinstance(value, bool) and -1 <= value < 2**63):
+                raise self.error(f"{where}: {key} is {short_repr(value)}, expected an integer >= -1")
             if not position and not _same_kind(value, own[key], non_negative=True):
-                raise self.error(f"{where}: {key} is {_short(value)}, expected the kind of {_short(own[key])}")
+                raise self.error(f"{where}: {key} is {short_repr(value)}, expected the kind of {short_repr(own[key])}")
         for key in ("step_size", "gamma", "base_lrs"):  # the config's; they never change while training
             if key in own and saved[key] != own[key]:
-                raise self.error(f"{where}: {key} is {_short(saved[key])}, the run's is {_short(own[key])}")
+                raise self.error(f"{where}: {key} is {short_repr(saved[key])}, the run's is {short_repr(own[key])}")
         return saved
-
-
-def _is_number(value) -> bool:
-    """A finite float, or an integer a float holds."""
-    if isinstance(value, float):
-        return math.isfinite(value)
-    return isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**63
 
 
 def _same_kind(value, template, non_negative: bool = False) -> bool:
     """``value`` (from JSON) is what ``template`` is: a bool, a finite number, a string, null, or a list of those."""
     if isinstance(template, bool) or template is None:
         return isinstance(value, bool) or value is None
-    if _is_number(template):
-        return _is_number(value) and (value >= 0 or not non_negative)
+    if is_finite_number(template):
+        return is_finite_number(value) and (value >= 0 or not non_negative)
     if isinstance(template, str):
         return isinstance(value, str)
     if isinstance(template, (list, tuple)):
         return (isinstance(value, list) and len(value) == len(template)
                 and all(_same_kind(v, t, non_negative) for v, t in zip(value, template)))
     return False
-
-
-def _short(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _one_line(exc: BaseException) -> str:

@@ -67,7 +67,7 @@ class TrainConfig:
         for name, value in values.items():
             problem = _FIELDS[name](value)
             if problem:
-                raise ConfigError(f"config field {name!r}: expected {problem}, got {_short(value)}")
+                raise ConfigError(f"config field {name!r}: expected {problem}, got {short_repr(value)}")
         check_pose_encoder(values.get("pose_encoder", {}))
         return cls(**values)
 
@@ -79,7 +79,7 @@ class TrainConfig:
 MAX_STEPS = 10_000
 
 
-def _short(value) -> str:
+def short_repr(value) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
@@ -88,7 +88,7 @@ def _is_int(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _is_number(value) -> bool:
+def is_finite_number(value) -> bool:
     """A finite float, or an integer a float holds (10**400 is JSON, but no setting)."""
     if isinstance(value, float):
         return math.isfinite(value)
@@ -113,7 +113,7 @@ def _number(low: float, optional: bool = False, above: bool = False):
     def check(value):
         if value is None and optional:
             return None
-        ok = _is_number(value) and (value > low if above else value >= low)
+        ok = is_finite_number(value) and (value > low if above else value >= low)
         return None if ok else text
     return check
 
@@ -205,7 +205,7 @@ def check_pose_encoder(values: dict):
         if not problem and name == "dropout" and value >= 1:
             problem = "a number >= 0 and < 1"
         if problem:
-            raise ConfigError(f"config field 'pose_encoder.{name}': expected {problem}, got {_short(value)}")
+            raise ConfigError(f"config field 'pose_encoder.{name}': expected {problem}, got {short_repr(value)}")
     merged = {**attrs.asdict(PoseEncoderConfig()), **values}
     if merged["d_pose"] % merged["heads"]:
         raise ConfigError(f"config field 'pose_encoder': width d_pose={merged['d_pose']} is not divisible by "
@@ -228,7 +228,7 @@ def check_components(config: TrainConfig, trained: bool = False, max_width: Opti
         for name, value in config.pose_encoder.items():
             if _is_int(value) and value > max_width:
                 raise ConfigError(f"config field 'pose_encoder.{name}': expected an integer <= {max_width} "
-                                  f"(the largest stored dimension), got {_short(value)}")
+                                  f"(the largest stored dimension), got {short_repr(value)}")
     if config.pose == "none":
         return
     if config.skeleton is None and not trained:
@@ -264,7 +264,7 @@ def check_backbone_config(cls, values: dict, max_width: Optional[int] = None):
         else:
             problem = None if value is None or isinstance(value, (str, bool, int, float, list)) else "a JSON value"
         if problem:
-            raise ConfigError(f"config field 'backbone_config.{name}': expected {problem}, got {_short(value)}")
+            raise ConfigError(f"config field 'backbone_config.{name}': expected {problem}, got {short_repr(value)}")
     try:
         cls.from_dict(values)
     except (ValueError, TypeError) as exc:
