@@ -202,7 +202,8 @@ _BATCH_SIZE = typer.Option(None, help="override the batch size")
 _POSE_ENCODER = typer.Option(None, help="transformer (default), joint_token or lstm")
 _FUSION = typer.Option(None, help="concat (default) or another registered fusion")
 _JOINTS = typer.Option(None, help="a joint subset name (e.g. arms_legs) or joint names, comma-separated")
-_RESUME = typer.Option(False, help="continue the run in --name from its last checkpoints")
+_RESUME = typer.Option(False, help="continue the run in --name (without --name: the run of these options that "
+                                   "wrote last, e.g. a killed -2 run) from its last intact checkpoint")
 
 
 def _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides, **kwargs):

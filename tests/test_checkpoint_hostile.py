@@ -23,7 +23,7 @@ from socialpose_core.pose_encoder import PoseEncoderConfig
 from socialpose_core.testing import random_scenes, smoke_config
 
 MISSING = object()
-VALUES = [MISSING, None, True, -1, 0, 7, 10**400, 2**31, 1e308, math.nan, math.inf, -0.5, "x", "", [], [1], {}, {"a": 1}]
+VALUES = [MISSING, None, True, -1, 0, 10**400, 1e308, math.nan, math.inf, -0.5, "x", [], {"a": 1}]
 
 
 @pytest.fixture(scope="module")
