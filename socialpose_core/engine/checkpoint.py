@@ -11,16 +11,14 @@ model its config describes is first built on the meta device (no memory) and com
 stored weights, so a crafted width fails as a CheckpointError before anything big is allocated.
 Files of the first format (``socialpose-checkpoint-1``, whose checksum covers the tensors alone)
 still load: their metadata goes through the same checks, only an edit of it is not detected.
+The checks of the training state live in ``checkpoint_checks.py``.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import math
 import os
-import re
 import tempfile
 import warnings
 from pathlib import Path
@@ -30,7 +28,8 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-from socialpose_core.engine.config import is_finite_number, short_repr
+from socialpose_core.engine import checkpoint_checks as checks
+from socialpose_core.engine.config import short_repr
 
 FORMAT = "socialpose-checkpoint-2"
 LEGACY_FORMAT = "socialpose-checkpoint-1"  # checksum over the tensors alone
@@ -131,7 +130,7 @@ class Checkpoint:
                 meta = f.metadata() or {}
                 self.tensors = {k: f.get_tensor(k) for k in f.keys()}
         except Exception as exc:
-            raise CheckpointError(f"{self.path}: not a readable safetensors file ({_one_line(exc)})") from None
+            raise CheckpointError(f"{self.path}: not a readable safetensors file ({checks.one_line(exc)})") from None
         self.format = meta.get("format")
         if self.format not in (FORMAT, LEGACY_FORMAT):
             raise CheckpointError(f"{self.path}: not a socialpose checkpoint (format {short_repr(self.format)}, expected {FORMAT})")
@@ -151,7 +150,7 @@ class Checkpoint:
         try:
             value = json.loads(meta[key])
         except (ValueError, RecursionError) as exc:
-            raise CheckpointError(f"{self.path}: metadata field {key!r} is not JSON ({_one_line(exc)})") from None
+            raise CheckpointError(f"{self.path}: metadata field {key!r} is not JSON ({checks.one_line(exc)})") from None
         if not isinstance(value, kind):
             expected = "a JSON object" if kind is dict else "a JSON list"
             raise CheckpointError(f"{self.path}: metadata field {key!r}: expected {expected}, got {type(value).__name__}")
@@ -193,14 +192,14 @@ class Checkpoint:
         state = self.model_state()
         budget = (2 * len(state) + 64, 2 * sum(t.numel() for t in state.values()) + (1 << 20))
         try:
-            with _registration_limit(*budget), torch.device("meta"), warnings.catch_warnings():
+            with checks.registration_limit(*budget), torch.device("meta"), warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # a probe: torch's remarks on odd shapes are not the user's
                 probe = make_model(config)
-        except _TooLarge as exc:
+        except checks.TooLarge as exc:
             raise self.error(f"its config asks for a model larger than the weights it stores ({exc}); "
                              f"a width or layer count is out of range in {_describe(self.config)}") from None
         except Exception as exc:  # the settings passed their checks but the plugin refused them
-            raise self.error(f"cannot build the model its config describes ({_one_line(exc)})") from None
+            raise self.error(f"cannot build the model its config describes ({checks.one_line(exc)})") from None
         self._check_weights({k: tuple(v.shape) for k, v in probe.state_dict().items()}, config.to_dict(), probe)
         model = make_model(config)
         self.restore(model, config=config.to_dict())
@@ -211,18 +210,7 @@ class Checkpoint:
 
     def resume_state(self) -> dict:
         """The training position, checked (epoch, batch, step, best_val, validated_at, history)."""
-        state = self.train_state
-        for key, low in (("epoch", 0), ("batch", 0), ("step", 0), ("validated_at", -1)):
-            value = state.get(key)
-            if not (isinstance(value, int) and not isinstance(value, bool) and low <= value < 2**63):
-                raise self.error(f"metadata field 'train_state.{key}': expected an integer >= {low}, got {short_repr(value)}")
-        best = state.get("best_val", "missing")
-        if not (best is None or is_finite_number(best) or best == math.inf):  # inf: validated on no scenes
-            raise self.error(f"metadata field 'train_state.best_val': expected a number or null, got {short_repr(best)}")
-        history = state.get("history")
-        if not (isinstance(history, list) and all(isinstance(h, dict) for h in history)):
-            raise self.error(f"metadata field 'train_state.history': expected a list of objects, got {short_repr(history)}")
-        return state
+        return checks.training_position(self.train_state, self.error)
 
     def restore(self, model, optimizers=(), schedulers=(), config: Optional[dict] = None):
         """Load the weights (and optimiser / scheduler states) into ``model``.
@@ -233,8 +221,10 @@ class Checkpoint:
         """
         own = model.state_dict()
         self._check_weights({k: tuple(v.shape) for k, v in own.items()}, config, model)
-        optimizer_states = [self._optimizer_state(i, o) for i, o in enumerate(optimizers)]
-        scheduler_states = [self._scheduler_state(i, s) for i, s in enumerate(schedulers)]
+        optimizer_states = [checks.optimizer_state(self._optimizers, i, o, self.tensors, self.error)
+                            for i, o in enumerate(optimizers)]
+        optimizer_states = [_join_optimizer(plain, self.tensors) for plain in optimizer_states]
+        scheduler_states = [checks.scheduler_state(self._schedulers, i, s, self.error) for i, s in enumerate(schedulers)]
         model.load_state_dict(self.model_state())
         try:
             for opt, state in zip(optimizers, optimizer_states):
@@ -242,7 +232,7 @@ class Checkpoint:
             for sched, state in zip(schedulers, scheduler_states):
                 sched.load_state_dict(state)
         except (ValueError, TypeError, KeyError, IndexError, RuntimeError) as exc:
-            raise self.error(f"its optimiser state does not fit ({_one_line(exc)})") from None
+            raise self.error(f"its optimiser state does not fit ({checks.one_line(exc)})") from None
 
     def _check_weights(self, own: dict, config: Optional[dict], model):
         state = {k: tuple(v.shape) for k, v in self.model_state().items()}
@@ -253,110 +243,6 @@ class Checkpoint:
             raise self.error(f"holds {_describe(self.config)}, the model is "
                              f"{_describe(config) if config else _describe_model(model)}; their weights differ "
                              f"({_differences(missing, unexpected, shapes, own, state)})")
-
-    def _optimizer_state(self, index: int, optimizer) -> dict:
-        where = f"metadata field 'optimizers[{index}]'"
-        if index >= len(self._optimizers):
-            raise self.error(f"{where} is missing: it holds {len(self._optimizers)} optimiser states")
-        plain, own = self._optimizers[index], optimizer.state_dict()
-        if not (isinstance(plain, dict) and isinstance(plain.get("param_groups"), list)
-                and isinstance(plain.get("state"), dict)):
-            raise self.error(f"{where}: expected an object with param_groups (a list) and state (an object)")
-        if len(plain["param_groups"]) != len(own["param_groups"]):
-            raise self.error(f"{where}: {len(plain['param_groups'])} parameter groups, the optimiser has "
-                             f"{len(own['param_groups'])}")
-        shapes = {}
-        for saved, mine, group in zip(plain["param_groups"], own["param_groups"], optimizer.param_groups):
-            if not isinstance(saved, dict) or set(saved) != set(mine):
-                raise self.error(f"{where}: a parameter group's settings are not {sorted(mine)}")
-            if saved["params"] != mine["params"]:
-                raise self.error(f"{where}: a parameter group lists other parameters ({short_repr(saved['params'])})")
-            for key, value in saved.items():
-                if key != "params" and not _same_kind(value, mine[key], non_negative=True):
-                    raise self.error(f"{where}: setting {key!r} is {short_repr(value)}, expected the kind of {short_repr(mine[key])}")
-            shapes.update({i: tuple(p.shape) for i, p in zip(mine["params"], group["params"])})
-        kinds = set()
-        for param_id, entry in plain["state"].items():
-            if not (re.fullmatch("[0-9]+", param_id) and int(param_id) in shapes and isinstance(entry, dict)):
-                raise self.error(f"{where}: state for unknown parameter {short_repr(param_id)}")
-            kinds.add(tuple(sorted(entry)))
-            if len(kinds) > 1:
-                raise self.error(f"{where}: its parameters' states hold different entries ({' vs '.join(map(str, kinds))})")
-            for key, value in entry.items():
-                if isinstance(value, dict):
-                    tensor = self.tensors.get(value.get("tensor")) if isinstance(value.get("tensor"), str) else None
-                    if (tensor is None or not tensor.is_floating_point()
-                            or not (tensor.numel() == 1 or tuple(tensor.shape) == shapes[int(param_id)])):
-                        raise self.error(f"{where}: state {key!r} of parameter {param_id} names no float tensor of its shape")
-                elif not (value is None or isinstance(value, bool) or _same_kind(value, 0.0)):
-                    raise self.error(f"{where}: state {key!r} of parameter {param_id} is {short_repr(value)}")
-        return _join_optimizer(plain, self.tensors)
-
-    def _scheduler_state(self, index: int, scheduler) -> dict:
-        where = f"metadata field 'schedulers[{index}]'"
-        if index >= len(self._schedulers):
-            raise self.error(f"{where} is missing: it holds {len(self._schedulers)} scheduler states")
-        saved, own = self._schedulers[index], scheduler.state_dict()
-        if not isinstance(saved, dict) or set(saved) != set(own):
-            raise self.error(f"{where}: expected an object with {', '.join(sorted(own))}")
-        for key, value in saved.items():
-            position = key in ("last_epoch", "_step_count")  # the only counters; the rest are its settings
-            if position and not (isinstance(value, int) and not isinstance(value, bool) and -1 <= value < 2**63):
-                raise self.error(f"{where}: {key} is {short_repr(value)}, expected an integer >= -1")
-            if not position and not _same_kind(value, own[key], non_negative=True):
-                raise self.error(f"{where}: {key} is {short_repr(value)}, expected the kind of {short_repr(own[key])}")
-        for key in ("step_size", "gamma", "base_lrs"):  # the config's; they never change while training
-            if key in own and saved[key] != own[key]:
-                raise self.error(f"{where}: {key} is {short_repr(saved[key])}, the run's is {short_repr(own[key])}")
-        return saved
-
-
-def _same_kind(value, template, non_negative: bool = False) -> bool:
-    """``value`` (from JSON) is what ``template`` is: a bool, a finite number, a string, null, or a list of those."""
-    if isinstance(template, bool) or template is None:
-        return isinstance(value, bool) or value is None
-    if is_finite_number(template):
-        return is_finite_number(value) and (value >= 0 or not non_negative)
-    if isinstance(template, str):
-        return isinstance(value, str)
-    if isinstance(template, (list, tuple)):
-        return (isinstance(value, list) and len(value) == len(template)
-                and all(_same_kind(v, t, non_negative) for v, t in zip(value, template)))
-    return False
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    return text if len(text) <= 200 else text[:197] + "..."
-
-
-class _TooLarge(Exception):
-    pass
-
-
-@contextlib.contextmanager
-def _registration_limit(max_tensors: int, max_values: int):
-    """Raise _TooLarge as soon as the modules built inside register more tensors or values than allowed."""
-    from torch.nn.modules.module import register_module_buffer_registration_hook, register_module_parameter_registration_hook
-
-    count = [0, 0]
-
-    def hook(module, name, tensor):
-        if tensor is None:
-            return None
-        count[0] += 1
-        count[1] += tensor.numel()
-        if count[0] > max_tensors or count[1] > max_values:
-            raise _TooLarge(f"over {count[0] - 1} tensors and {count[1] - tensor.numel()} values when "
-                            f"{type(module).__name__}.{name} asked for {list(tensor.shape)}")
-        return None
-
-    handles = [register_module_parameter_registration_hook(hook), register_module_buffer_registration_hook(hook)]
-    try:
-        yield
-    finally:
-        for h in handles:
-            h.remove()
 
 
 def _describe(config) -> str:
