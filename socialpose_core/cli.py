@@ -7,6 +7,7 @@ import contextlib
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 from typing import List, Optional
 
@@ -40,11 +41,18 @@ def _user_error_types():
             FileNotFoundError)
 
 
+def _warning_line(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr if file is None else file)
+
+
 @contextlib.contextmanager
 def user_errors():
-    """Known mistakes and bad input become one line on stderr and exit status 2."""
+    """Known mistakes and bad input become one line on stderr and exit status 2; a warning
+    (e.g. a damaged checkpoint skipped under --resume) is one line too."""
     try:
-        yield
+        with warnings.catch_warnings():
+            warnings.showwarning = _warning_line
+            yield
     except KeyboardInterrupt:
         typer.echo("interrupted; resume with --resume", err=True)
         raise typer.Exit(130)
@@ -194,7 +202,8 @@ _BATCH_SIZE = typer.Option(None, help="override the batch size")
 _POSE_ENCODER = typer.Option(None, help="transformer (default), joint_token or lstm")
 _FUSION = typer.Option(None, help="concat (default) or another registered fusion")
 _JOINTS = typer.Option(None, help="a joint subset name (e.g. arms_legs) or joint names, comma-separated")
-_RESUME = typer.Option(False, help="continue the run in --name from its last checkpoints")
+_RESUME = typer.Option(False, help="continue the run in --name (without --name: the run of these options that "
+                                   "wrote last, e.g. a killed -2 run) from its last intact checkpoint")
 
 
 def _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides, **kwargs):
@@ -278,14 +287,9 @@ def train(
 
 def _load_checkpoint(path):
     from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
-    from socialpose_core.engine.config import TrainConfig
-    from socialpose_core.engine.trainer import make_model
 
     ck = Checkpoint(resolve_checkpoint_path(path))
-    config = TrainConfig.from_dict(ck.config)
-    model = make_model(config)
-    ck.restore(model)
-    model.eval()
+    config, model = ck.build_model()
     return ck, config, model
 
 

@@ -1,9 +1,17 @@
 """Checkpoints: safetensors files with the resolved config and the training state in metadata.
 
 One file holds the model's weights, every optimiser's tensors and, as JSON metadata, the config,
-the optimisers' and schedulers' other state, the training position and a checksum of the tensors.
-Writes go to a temporary file that replaces the target atomically. Per model folder: ``best``
-(best on validation) and the last two rolling ``last-<step>`` files.
+the optimisers' and schedulers' other state, the training position and a SHA-256 of the tensors
+(names, dtypes, shapes, bytes) and of every other metadata field. Writes go to a temporary file
+that replaces the target atomically. Per model folder: ``best`` (best on validation) and the last
+two rolling ``last-<step>`` files.
+
+A loaded file is untrusted input: every metadata field is checked for its type and range, and the
+model its config describes is first built on the meta device (no memory) and compared with the
+stored weights, so a crafted width fails as a CheckpointError before anything big is allocated.
+Files of the first format (``socialpose-checkpoint-1``, whose checksum covers the tensors alone)
+still load: their metadata goes through the same checks, only an edit of it is not detected.
+The checks of the training state live in ``checkpoint_checks.py``.
 """
 
 from __future__ import annotations
@@ -14,13 +22,17 @@ import os
 import tempfile
 import warnings
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-FORMAT = "socialpose-checkpoint-1"
+from socialpose_core.engine import checkpoint_checks as checks
+from socialpose_core.engine.config import short_repr
+
+FORMAT = "socialpose-checkpoint-2"
+LEGACY_FORMAT = "socialpose-checkpoint-1"  # checksum over the tensors alone
 BEST = "best.safetensors"
 KEEP_LAST = 2
 
@@ -29,11 +41,30 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file and the reason."""
 
 
-def _checksum(tensors: dict[str, torch.Tensor]) -> str:
+def _bytes(tensor: torch.Tensor) -> bytes:
+    return tensor.contiguous().reshape(-1).view(torch.uint8).numpy().tobytes()
+
+
+def checksum(tensors: dict[str, torch.Tensor], metadata: Optional[dict] = None) -> str:
+    """SHA-256 of the tensors and (``metadata`` given: the current format) of every other metadata field."""
     h = hashlib.sha256()
+    if metadata is None:  # LEGACY_FORMAT
+        for key in sorted(tensors):
+            h.update(key.encode())
+            h.update(_bytes(tensors[key]))
+        return h.hexdigest()
+
+    def field(text: str):
+        data = text.encode()
+        h.update(len(data).to_bytes(8, "little") + data)
+
     for key in sorted(tensors):
-        h.update(key.encode())
-        h.update(tensors[key].contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+        field(f"{key} {tensors[key].dtype} {list(tensors[key].shape)}")
+        data = _bytes(tensors[key])
+        h.update(len(data).to_bytes(8, "little") + data)
+    for key in sorted(k for k in metadata if k != "checksum"):
+        field(key)
+        field(metadata[key])
     return h.hexdigest()
 
 
@@ -73,8 +104,8 @@ def save_checkpoint(path, model, config: dict, train_state: dict, optimizers=(),
         "train_state": json.dumps(train_state, sort_keys=True),
         "optimizers": json.dumps(optim),
         "schedulers": json.dumps([s.state_dict() for s in schedulers]),
-        "checksum": _checksum(tensors),
     }
+    metadata["checksum"] = checksum(tensors, metadata)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".safetensors")
     os.close(fd)
     try:
@@ -99,46 +130,125 @@ class Checkpoint:
                 meta = f.metadata() or {}
                 self.tensors = {k: f.get_tensor(k) for k in f.keys()}
         except Exception as exc:
-            raise CheckpointError(f"{self.path}: not a readable safetensors file ({exc})") from None
-        if meta.get("format") != FORMAT:
-            raise CheckpointError(f"{self.path}: not a socialpose checkpoint (format {meta.get('format')!r}, expected {FORMAT})")
-        if meta.get("checksum") != _checksum(self.tensors):
-            raise CheckpointError(f"{self.path}: checksum mismatch, the file is corrupted")
-        self.config = json.loads(meta["config"])
-        self.train_state = json.loads(meta["train_state"])
-        self._optimizers = json.loads(meta["optimizers"])
-        self._schedulers = json.loads(meta["schedulers"])
+            raise CheckpointError(f"{self.path}: not a readable safetensors file ({checks.one_line(exc)})") from None
+        self.format = meta.get("format")
+        if self.format not in (FORMAT, LEGACY_FORMAT):
+            raise CheckpointError(f"{self.path}: not a socialpose checkpoint (format {short_repr(self.format)}, expected {FORMAT})")
+        if "checksum" not in meta:
+            raise CheckpointError(f"{self.path}: metadata field 'checksum' is missing")
+        if meta["checksum"] != checksum(self.tensors, meta if self.format == FORMAT else None):
+            what = "tensors or metadata" if self.format == FORMAT else "tensors"
+            raise CheckpointError(f"{self.path}: checksum mismatch, its {what} were altered or corrupted")
+        self.config = self._json(meta, "config", dict)
+        self.train_state = self._json(meta, "train_state", dict)
+        self._optimizers = self._json(meta, "optimizers", list)
+        self._schedulers = self._json(meta, "schedulers", list)
+
+    def _json(self, meta: dict, key: str, kind: type):
+        if key not in meta:
+            raise CheckpointError(f"{self.path}: metadata field {key!r} is missing")
+        try:
+            value = json.loads(meta[key])
+        except (ValueError, RecursionError) as exc:
+            raise CheckpointError(f"{self.path}: metadata field {key!r} is not JSON ({checks.one_line(exc)})") from None
+        if not isinstance(value, kind):
+            expected = "a JSON object" if kind is dict else "a JSON list"
+            raise CheckpointError(f"{self.path}: metadata field {key!r}: expected {expected}, got {type(value).__name__}")
+        return value
+
+    def error(self, text: str) -> CheckpointError:
+        return CheckpointError(f"{self.path}: {text}")
 
     def model_state(self) -> dict:
         return {k[len("model/"):]: v for k, v in self.tensors.items() if k.startswith("model/")}
+
+    # -- the model it describes -------------------------------------------------------------
+
+    def train_config(self):
+        """The checkpoint's TrainConfig, every field and every plugin setting checked (CheckpointError)."""
+        from socialpose_core.engine.config import ConfigError, TrainConfig, check_components
+
+        try:
+            config = TrainConfig.from_dict(self.config)
+            check_components(config, trained=True, max_width=self._max_width())
+        except ConfigError as exc:
+            raise self.error(str(exc)) from None
+        return config
+
+    def _max_width(self) -> int:
+        """The largest integer setting a config may hold: the largest stored dimension (or 4096)."""
+        dims = [max(t.shape) for t in self.tensors.values() if t.ndim and t.numel()]  # an empty tensor's shape costs nothing
+        return max(dims + [4096])
+
+    def build_model(self, config=None):
+        """(config, model): the model the checkpoint describes with its weights, in eval mode.
+
+        The model is built on the meta device first and its parameter shapes compared with the
+        stored ones; the real one is built only when they agree.
+        """
+        from socialpose_core.engine.trainer import make_model
+
+        config = config or self.train_config()
+        state = self.model_state()
+        budget = (2 * len(state) + 64, 2 * sum(t.numel() for t in state.values()) + (1 << 20))
+        try:
+            with checks.registration_limit(*budget), torch.device("meta"), warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # a probe: torch's remarks on odd shapes are not the user's
+                probe = make_model(config)
+        except checks.TooLarge as exc:
+            raise self.error(f"its config asks for a model larger than the weights it stores ({exc}); "
+                             f"a width or layer count is out of range in {_describe(self.config)}") from None
+        except Exception as exc:  # the settings passed their checks but the plugin refused them
+            raise self.error(f"cannot build the model its config describes ({checks.one_line(exc)})") from None
+        self._check_weights({k: tuple(v.shape) for k, v in probe.state_dict().items()}, config.to_dict(), probe)
+        model = make_model(config)
+        self.restore(model, config=config.to_dict())
+        model.eval()
+        return config, model
+
+    # -- restoring ------------------------------------------------------------------------------
+
+    def resume_state(self) -> dict:
+        """The training position, checked (epoch, batch, step, best_val, validated_at, history)."""
+        return checks.training_position(self.train_state, self.error)
 
     def restore(self, model, optimizers=(), schedulers=(), config: Optional[dict] = None):
         """Load the weights (and optimiser / scheduler states) into ``model``.
 
         A model whose parameter names or shapes differ (another backbone, pose setting, joint
         subset or width) is a CheckpointError naming both configurations; ``config`` is the
-        model's, when the caller has it.
+        model's, when the caller has it. Every state is checked before anything is loaded.
         """
-        state = self.model_state()
         own = model.state_dict()
+        self._check_weights({k: tuple(v.shape) for k, v in own.items()}, config, model)
+        optimizer_states = [checks.optimizer_state(self._optimizers, i, o, self.tensors, self.error)
+                            for i, o in enumerate(optimizers)]
+        optimizer_states = [_join_optimizer(plain, self.tensors) for plain in optimizer_states]
+        scheduler_states = [checks.scheduler_state(self._schedulers, i, s, self.error) for i, s in enumerate(schedulers)]
+        model.load_state_dict(self.model_state())
+        try:
+            for opt, state in zip(optimizers, optimizer_states):
+                opt.load_state_dict(state)
+            for sched, state in zip(schedulers, scheduler_states):
+                sched.load_state_dict(state)
+        except (ValueError, TypeError, KeyError, IndexError, RuntimeError) as exc:
+            raise self.error(f"its optimiser state does not fit ({checks.one_line(exc)})") from None
+
+    def _check_weights(self, own: dict, config: Optional[dict], model):
+        state = {k: tuple(v.shape) for k, v in self.model_state().items()}
         missing = sorted(set(own) - set(state))
         unexpected = sorted(set(state) - set(own))
-        shapes = sorted(k for k in set(own) & set(state) if tuple(own[k].shape) != tuple(state[k].shape))
+        shapes = sorted(k for k in set(own) & set(state) if own[k] != state[k])
         if missing or unexpected or shapes:
-            raise CheckpointError(f"{self.path}: holds {_describe(self.config)}, the model is "
-                                  f"{_describe(config) if config else _describe_model(model)}; their weights differ "
-                                  f"({_differences(missing, unexpected, shapes, own, state)})")
-        model.load_state_dict(state)
-        for opt, plain in zip(optimizers, self._optimizers):
-            opt.load_state_dict(_join_optimizer(plain, self.tensors))
-        for sched, state in zip(schedulers, self._schedulers):
-            sched.load_state_dict(state)
+            raise self.error(f"holds {_describe(self.config)}, the model is "
+                             f"{_describe(config) if config else _describe_model(model)}; their weights differ "
+                             f"({_differences(missing, unexpected, shapes, own, state)})")
 
 
-def _describe(config: dict) -> str:
+def _describe(config) -> str:
     from socialpose_core.engine.trainer import describe_config
 
-    return describe_config(config)
+    return describe_config(config) if isinstance(config, dict) else "an unreadable configuration"
 
 
 def _describe_model(model) -> str:
@@ -154,7 +264,7 @@ def _differences(missing, unexpected, shapes, own, state) -> str:
         parts.append(f"{len(unexpected)} not in the model, e.g. {unexpected[0]}")
     if shapes:
         k = shapes[0]
-        parts.append(f"{len(shapes)} of another shape, e.g. {k} {list(state[k].shape)} vs {list(own[k].shape)}")
+        parts.append(f"{len(shapes)} of another shape, e.g. {k} {list(state[k])} vs {list(own[k])}")
     return "; ".join(parts)
 
 
@@ -177,13 +287,22 @@ def save_rolling(folder, step: int, **kwargs):
         old.unlink(missing_ok=True)
 
 
-def latest_checkpoint(folder) -> Optional[Checkpoint]:
-    """The newest intact rolling checkpoint; a corrupted one is skipped with a warning."""
-    for path in rolling_paths(folder):
+def latest_checkpoint(folder, use: Optional[Callable[[Checkpoint], None]] = None) -> Optional[Checkpoint]:
+    """The newest rolling checkpoint that reads and that ``use`` accepts (``use(ck)`` restores it).
+
+    A file that does not read, or that ``use`` refuses with a CheckpointError, is skipped with a
+    one-line warning for the previous one.
+    """
+    paths = rolling_paths(folder)
+    for i, path in enumerate(paths):
         try:
-            return Checkpoint(path)
+            ck = Checkpoint(path)
+            if use is not None:
+                use(ck)
+            return ck
         except CheckpointError as exc:
-            warnings.warn(f"{exc}; using the previous checkpoint")
+            tail = "using the previous checkpoint" if i + 1 < len(paths) else "no earlier checkpoint: starting afresh"
+            warnings.warn(f"{exc}; {tail}", stacklevel=2)
     return None
 
 

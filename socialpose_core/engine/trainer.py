@@ -20,7 +20,8 @@ import torch
 
 from socialpose_core.batch import augment_rotation, collate
 from socialpose_core.engine import distributed
-from socialpose_core.engine.checkpoint import BEST, Checkpoint, latest_checkpoint, save_checkpoint, save_rolling
+from socialpose_core.engine.checkpoint import (BEST, Checkpoint, latest_checkpoint, rolling_paths, save_checkpoint,
+                                               save_rolling)
 from socialpose_core.engine.config import ConfigError, TrainConfig
 from socialpose_core.experiments.corruption import apply_pose_corruption
 from socialpose_core.pose_encoder import PoseEncoderConfig
@@ -127,6 +128,7 @@ def warm_start(model, config: TrainConfig):
     from socialpose_core.plugins import get_manager
 
     ck = Checkpoint(resolve_checkpoint_path(config.init_from))
+    ck.build_model()  # its config checked and its model built once, bounded by the weights it stores
     source = ck.config
     if source.get("backbone") != config.backbone or source.get("pose") != "none" or config.pose == "none":
         raise ConfigError(f"--init-from {config.init_from}: it holds {describe_config(source)}; a warm start loads a "
@@ -137,6 +139,38 @@ def warm_start(model, config: TrainConfig):
                           f"differ from this run's {config.backbone_config}")
     if not get_manager().hook.warm_start(model=model, state=ck.model_state(), source_config=source):
         raise ConfigError(f"--init-from: no plugin can warm-start {config.backbone} (the adapters implement warm_start)")
+
+
+def _snapshot(model, optimizers, schedulers) -> tuple:
+    import copy
+
+    return copy.deepcopy((model.state_dict(), [o.state_dict() for o in optimizers], [s.state_dict() for s in schedulers]))
+
+
+def _load_snapshot(snapshot, model, optimizers, schedulers):
+    weights, optimizer_states, scheduler_states = snapshot
+    model.load_state_dict(weights)
+    for o, state in zip(optimizers, optimizer_states):
+        o.load_state_dict(state)
+    for s, state in zip(schedulers, scheduler_states):
+        s.load_state_dict(state)
+
+
+def _check_resumable(ck, config: TrainConfig):
+    """A checkpoint that ``--resume`` may continue: this run's configuration, its position readable.
+
+    A config that is not a valid one is bad metadata (a CheckpointError: the previous checkpoint is
+    tried); a valid but different one means other options (a TrainingError).
+    """
+    ck.resume_state()
+    now = config.to_dict()
+    if ck.config == now:
+        return
+    ck.train_config()
+    diff = ", ".join(f"{k} {ck.config.get(k)!r} vs {now.get(k)!r}" for k in sorted(set(now) | set(ck.config))
+                     if ck.config.get(k) != now.get(k))
+    raise TrainingError(f"--resume: {ck.path} holds {describe_config(ck.config)}, a different configuration "
+                        f"from this run ({diff}); start a new run or resume with the same options")
 
 
 def _average_logs(logs: dict, weight: float, dist) -> dict:
@@ -164,6 +198,14 @@ def _generator(*seeds: int) -> torch.Generator:
 # fragments: AutoBots at batch 64 peaked at twice the memory. At 4 MiB its peak still grew 7.5 %
 # from one epoch to three, at 1 MiB 1 %; step times at 1 and 4 MiB were level (interleaved).
 MMAP_THRESHOLD = 1 << 20
+
+
+def make_optimizers(model, config: TrainConfig) -> tuple[list, list]:
+    """The backbone's optimisers (Adam by default) and a StepLR scheduler for each."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizers = (model.backbone.configure_optimizers(model, config.lr, config.weight_decay) or
+                  [torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)]) if params else []
+    return optimizers, [torch.optim.lr_scheduler.StepLR(o, config.lr_step, config.lr_gamma) for o in optimizers]
 
 
 def release_freed_memory():
@@ -198,9 +240,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
     model = make_model(config)
     backbone = model.backbone
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizers = (backbone.configure_optimizers(model, config.lr, config.weight_decay) or
-                  [torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)]) if params else []
-    schedulers = [torch.optim.lr_scheduler.StepLR(o, config.lr_step, config.lr_gamma) for o in optimizers]
+    optimizers, schedulers = make_optimizers(model, config)
     train_scenes = scenes["train"]
     per_epoch = math.ceil(len(train_scenes) / config.batch_size)
     total = 0 if not params else per_epoch * config.epochs
@@ -211,16 +251,17 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         warm_start(model, config)
 
     if resume:
-        ck = latest_checkpoint(ckdir)
-        if ck is not None:
-            if ck.config != config.to_dict():
-                now = config.to_dict()
-                diff = ", ".join(f"{k} {ck.config.get(k)!r} vs {now.get(k)!r}" for k in sorted(set(now) | set(ck.config))
-                                 if ck.config.get(k) != now.get(k))
-                raise TrainingError(f"--resume: {ck.path} holds {describe_config(ck.config)}, a different configuration "
-                                    f"from this run ({diff}); start a new run or resume with the same options")
+        fresh = _snapshot(model, optimizers, schedulers) if rolling_paths(ckdir) else None
+
+        def use(ck):
+            _check_resumable(ck, config)
             ck.restore(model, optimizers, schedulers, config=config.to_dict())
-            state = ck.train_state
+
+        ck = latest_checkpoint(ckdir, use=use)
+        if ck is not None:
+            state = ck.resume_state()
+        elif fresh is not None:  # every checkpoint refused: start as a new run, whatever a refusal left loaded
+            _load_snapshot(fresh, model, optimizers, schedulers)
         if main:  # what a killed writer left behind
             for stale in ckdir.glob(".tmp-*"):
                 stale.unlink(missing_ok=True)
