@@ -1,6 +1,6 @@
 """Warm start against from scratch: a pose model fine-tuned from a trajectory-only checkpoint.
 
-    OMP_NUM_THREADS=1 python benchmarks/warm_start.py --backbones vanilla_lstm --seeds 0,1 --steps 300
+    OMP_NUM_THREADS=1 python benchmarks/warm_start.py --backbones vanilla_lstm --seeds 0,1 --steps 300 [--report-only]
 
 For each backbone and seed, on the synthetic crowd (the ``tiny`` budget's model sizes and scene
 caps, ``--steps`` optimiser steps per phase):
@@ -12,29 +12,28 @@ caps, ``--steps`` optimiser steps per phase):
 - ``pose, warm start``: the pose model fine-tuned for S steps from the source (``--init-from``).
 
 ADE/FDE on the test split (most likely mode, primary agent, metres) and the wall time of each
-phase. Resumable: each finished row is stored in ``benchmarks/results/warm_start.json`` and skipped
-on the next run; ``benchmarks/warm_start.md`` is rewritten from the rows after every row.
+phase. Resumable: each finished row is stored in ``benchmarks/results/warm_start.json`` (with where
+it was measured, ``rows.Rows``) and skipped on the next run unless it is stale or was measured on
+other data options (then its run folder is cleared and it is trained anew; a killed run resumes).
+``benchmarks/warm_start.md`` is rewritten from the rows after every row; ``--report-only`` rewrites
+it from them without measuring.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import shlex
+import shutil
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from rows import cpu_name  # noqa: E402
+from rows import Rows, report  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results" / "warm_start.json"  # the rows, as the other benchmarks keep theirs
-REPORT = HERE / "warm_start.md"
+TABLE = "warm_start"  # the rows: benchmarks/results/warm_start.json
 PHASES = ("traj", "traj_2x", "scratch", "warm0", "warm")
 LABELS = {
     "traj": "trajectory only, S steps",
@@ -43,22 +42,6 @@ LABELS = {
     "warm0": "pose 3d, warm start, 0 steps",
     "warm": "pose 3d, warm start + S steps",
 }
-
-
-def machine() -> str:
-    cpu = cpu_name()
-    return f"{cpu}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}, Python {platform.python_version()}"
-
-
-def load_results(path: Path) -> dict:
-    return json.loads(path.read_text()) if path.is_file() else {}
-
-
-def save_results(results: dict, path: Path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(results, indent=2, sort_keys=True))
-    os.replace(tmp, path)
 
 
 def run_dir(work: Path, backbone: str, seed: int, phase: str) -> Path:
@@ -98,59 +81,80 @@ def run_row(phase, backbone, seed, steps, budget, data_options, scenes, work: Pa
     seconds = time.perf_counter() - start
     metrics = evaluate(model, config, scenes["test"])["overall"]
     return {"backbone": backbone, "seed": seed, "phase": phase, "steps": trained_steps, "seconds": round(seconds, 2),
-            "ade": metrics["ade"], "fde": metrics["fde"], "test_scenes": len(scenes["test"])}
+            "ade": metrics["ade"], "fde": metrics["fde"], "test_scenes": len(scenes["test"]), "data": data_options}
 
 
-def write_report(results: dict, args, command: str, report: Path):
-    import torch
+def row_key(backbone: str, seed: int, phase: str, steps: int, budget: str) -> str:
+    return f"{backbone}/{seed}/{phase}/{steps}/{budget}"
 
+
+def data_text(row: dict) -> str:
+    data = row.get("data")
+    text = "unrecorded" if data is None else ", ".join(f"{k}={v}" for k, v in sorted(data.items())) or "defaults"
+    # rows stored before they recorded their data options: the options their report named then
+    return text + (" (named by the report of the commit that stored the rows)" if "data_from" in row else "")
+
+
+def write(rows: Rows):
     lines = [
         "# Warm start against from scratch", "",
         "A pose model (`--pose 3d`) fine-tuned from a trajectory-only checkpoint of the same backbone "
         "(`socialpose train --init-from`, function-preserving widening: it starts as an exact copy) against the "
         "same pose model trained from scratch for the same number of optimiser steps, on the built-in synthetic "
-        "crowd. Written by `benchmarks/warm_start.py` (resumable per row; the rows are in `results/warm_start.json`).", "",
-        f"- machine: {machine()}",
-        f"- torch {torch.__version__}, {torch.get_num_threads()} thread(s) (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')})",
-        f"- command: `{command}`",
-        f"- budget `{args.budget}` model sizes, S = {args.steps} optimiser steps per phase, data options "
-        f"{', '.join(f'{k}={v}' for k, v in sorted(parse_data(args.data).items()))}",
-        f"- written {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}", "",
-        "ADE / FDE: test split, most likely mode of the primary agent, metres. Time: wall-clock seconds of that phase "
-        "alone (training with its per-epoch validation; the warm start's own cost is the source's S steps plus its "
-        "S fine-tuning steps). Other jobs shared the machine, so times are indicative.", "",
+        "crowd.", "",
+        "Regenerate: `OMP_NUM_THREADS=1 python benchmarks/warm_start.py --backbones vanilla_lstm --seeds 0,1 "
+        "--steps 300` (resumes per row; `--report-only` rewrites this file from benchmarks/results/warm_start.json).",
+        "",
+        "One table per backbone, budget (its model sizes and scene caps), S (optimiser steps per phase) and "
+        "synthetic data options, as each row records them. ADE / FDE: test split, most likely mode of the primary "
+        "agent, metres. Time: wall-clock seconds of that phase alone (training with its per-epoch validation; the "
+        "warm start's own cost is the source's S steps plus its S fine-tuning steps). Other jobs shared the "
+        "machine, so times are indicative.", "",
     ]
-    by_backbone: dict[str, list] = {}
-    for row in results.values():
-        by_backbone.setdefault(row["backbone"], []).append(row)
-    for backbone, rows in sorted(by_backbone.items()):
-        seeds = sorted({r["seed"] for r in rows})
-        lines += [f"## {backbone}", "", "| model | steps | ADE | FDE | time (s) | seeds |", "|---|---|---|---|---|---|"]
+    lines += report(rows, table)
+    (HERE / "warm_start.md").write_text("\n".join(lines) + "\n")
+
+
+def table(rows: dict) -> list[str]:
+    groups: dict[tuple, list] = {}
+    for key, row in rows.items():
+        _, _, _, steps, budget = key.split("/")
+        groups.setdefault((row["backbone"], budget, int(steps), data_text(row)), []).append(row)
+    lines = []
+    for (backbone, budget, steps, data), got in sorted(groups.items()):
+        lines += [f"### {backbone}, budget `{budget}`, S = {steps}, data options {data}", "",
+                  "| model | steps | ADE | FDE | time (s) | seeds |", "|---|---|---|---|---|---|"]
         for phase in PHASES:
-            got = [r for r in rows if r["phase"] == phase]
-            if not got:
-                continue
-            mean = lambda k: sum(r[k] for r in got) / len(got)  # noqa: E731
-            spread = lambda k: (f" ± {(sum((r[k] - mean(k)) ** 2 for r in got) / (len(got) - 1)) ** 0.5:.3f}"  # noqa: E731
-                                if len(got) > 1 else "")
-            lines.append(f"| {LABELS[phase]} | {got[0]['steps']} | {mean('ade'):.3f}{spread('ade')} | "
-                         f"{mean('fde'):.3f}{spread('fde')} | {mean('seconds'):.1f} | {len(got)} |")
-        lines += ["", "Per seed:", "", "| seed | " + " | ".join(LABELS[p] for p in PHASES) + " |",
+            these = [r for r in got if r["phase"] == phase]
+            if these:
+                lines.append(f"| {LABELS[phase]} | {these[0]['steps']} | {mean_spread(these, 'ade')} | "
+                             f"{mean_spread(these, 'fde')} | {sum(r['seconds'] for r in these) / len(these):.1f} | "
+                             f"{len(these)} |")
+        lines += ["", "Per seed (ADE / FDE):", "", "| seed | " + " | ".join(LABELS[p] for p in PHASES) + " |",
                   "|---|" + "---|" * len(PHASES)]
-        for seed in seeds:
+        for seed in sorted({r["seed"] for r in got}):
             cells = []
             for phase in PHASES:
-                r = next((r for r in rows if r["seed"] == seed and r["phase"] == phase), None)
+                r = next((r for r in got if r["seed"] == seed and r["phase"] == phase), None)
                 cells.append(f"{r['ade']:.3f} / {r['fde']:.3f}" if r else "–")
             lines.append(f"| {seed} | " + " | ".join(cells) + " |")
         lines.append("")
-        same = [(r, next((t for t in rows if t["seed"] == r["seed"] and t["phase"] == "traj"), None))
-                for r in rows if r["phase"] == "warm0"]
-        diffs = [abs(w["ade"] - t["ade"]) + abs(w["fde"] - t["fde"]) for w, t in same if t]
+        pairs = [(w, next((t for t in got if t["seed"] == w["seed"] and t["phase"] == "traj"), None))
+                 for w in got if w["phase"] == "warm0"]
+        diffs = [abs(w["ade"] - t["ade"]) + abs(w["fde"] - t["fde"]) for w, t in pairs if t]
         if diffs:
             lines += [f"Warm start before fine-tuning vs its source: largest |ΔADE| + |ΔFDE| over seeds {max(diffs):.2e} "
                       "(function-preserving widening).", ""]
-    report.write_text("\n".join(lines))
+    return lines[:-1]
+
+
+def mean_spread(rows: list[dict], field: str) -> str:
+    """The mean over seeds, ± the sample standard deviation where there are several."""
+    values = [r[field] for r in rows]
+    mean = sum(values) / len(values)
+    if len(values) == 1:
+        return f"{mean:.3f}"
+    return f"{mean:.3f} ± {(sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5:.3f}"
 
 
 def parse_data(text: str) -> dict:
@@ -166,49 +170,42 @@ def main(argv=None):
     parser.add_argument("--data", default="train=1500,val=200,test=300", help="synthetic data options, k=v,k=v")
     parser.add_argument("--work", default=str(Path(os.environ.get("TMPDIR", "/tmp")) / "socialpose-warm-start"),
                         help="where the runs' checkpoints go")
-    parser.add_argument("--fresh", action="store_true", help="forget the stored rows")
-    parser.add_argument("--results", default=str(RESULTS), help="the rows (JSON)")
-    parser.add_argument("--report", default=str(REPORT), help="the Markdown report written from them")
+    parser.add_argument("--report-only", action="store_true", help="rewrite warm_start.md from the stored rows")
     args = parser.parse_args(argv)
-    command = " ".join(["OMP_NUM_THREADS=" + os.environ.get("OMP_NUM_THREADS", "?"), "python",
-                        "benchmarks/warm_start.py", *map(shlex.quote, argv if argv is not None else sys.argv[1:])])
+    rows = Rows(TABLE)
+    if args.report_only:
+        return write(rows)
 
     from socialpose_core.datasets import load_dataset
     from socialpose_core.engine.config import resolve_config
     from socialpose_core.engine.trainer import split_scenes
     from socialpose_core.plugins import get_manager
 
-    results_path = Path(args.results)
-    report = Path(args.report)
-    results = {} if args.fresh else load_results(results_path)
     data_options = parse_data(args.data)
     dataset = None
     work = Path(args.work)
-
-    def current(rows):  # the rows of this step count and budget
-        return {k: v for k, v in rows.items() if k.endswith(f"/{args.steps}/{args.budget}")}
-
     for backbone in args.backbones.split(","):
         for seed in [int(s) for s in args.seeds.split(",")]:
             for phase in PHASES:
-                key = f"{backbone}/{seed}/{phase}/{args.steps}/{args.budget}"
-                if key in results:
+                key = row_key(backbone, seed, phase, args.steps, args.budget)
+                if rows.done(key) and rows.rows[key].get("data") == data_options:
                     continue
+                if key in rows.rows:  # stale or other data: its run folder holds what it measured, train anew
+                    shutil.rmtree(run_dir(work, backbone, seed, phase), ignore_errors=True)
                 source_missing = not (run_dir(work, backbone, seed, "traj") / "checkpoints" / "best.safetensors").is_file()
                 if dataset is None:
                     dataset = load_dataset("synthetic", data_options)
                 cls = get_manager().backbone(backbone)
                 scenes = split_scenes(resolve_config(cls, budget=args.budget, seed=seed), dataset)
                 if phase in ("warm", "warm0") and source_missing:  # the checkpoints were cleared: retrain the source
-                    results[f"{backbone}/{seed}/traj/{args.steps}/{args.budget}"] = run_row(
-                        "traj", backbone, seed, args.steps, args.budget, data_options, scenes, work)
+                    rows.add(row_key(backbone, seed, "traj", args.steps, args.budget),
+                             run_row("traj", backbone, seed, args.steps, args.budget, data_options, scenes, work))
                 row = run_row(phase, backbone, seed, args.steps, args.budget, data_options, scenes, work)
-                results[key] = row
-                save_results(results, results_path)
-                write_report(current(results), args, command, report)
+                rows.add(key, row)
+                write(rows)
                 print(f"{backbone} seed {seed} {LABELS[phase]}: ADE {row['ade']:.3f} FDE {row['fde']:.3f} "
                       f"({row['seconds']:.1f} s)", flush=True)
-    write_report(current(results), args, command, report)
+    write(rows)
 
 
 if __name__ == "__main__":

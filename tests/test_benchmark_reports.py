@@ -16,6 +16,7 @@ REPORTS = {  # report: the command that rewrites it from benchmarks/results/
     "speed.md": ["speed.py", "--report-only"],
     "scale.md": ["scale.py", "--report-only"],
     "navigation.md": ["navigation.py", "--report-only"],
+    "warm_start.md": ["warm_start.py", "--report-only"],
 }
 
 
