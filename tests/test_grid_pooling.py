@@ -59,7 +59,7 @@ def test_social_grid_holds_the_neighbours_compressed_hidden_state():
     states = torch.randn(1, 2, 6)
     grid = pool.grid(states, pos, vel, present)[0, 0]
     with torch.no_grad():
-        torch.testing.assert_close(grid[:, 6, 7], pool.encode(states[0, 1]))
+        torch.testing.assert_close(grid[:, 6, 7], pool.hidden_dim_encoding(states[0, 1]))
     assert pool.channels == 3 and grid.abs().sum(0).nonzero().tolist() == [[6, 7]]
 
 
@@ -70,7 +70,7 @@ def test_dir_social_grid_holds_relative_velocity_then_hidden_state():
     states = torch.randn(1, 2, 6)
     cell = pool.grid(states, pos, vel, present)[0, 0, :, 4, 6]
     with torch.no_grad():
-        torch.testing.assert_close(cell, torch.cat([torch.tensor([-0.1, 0.2]), pool.encode(states[0, 1])]))
+        torch.testing.assert_close(cell, torch.cat([torch.tensor([-0.1, 0.2]), pool.hidden_dim_encoding(states[0, 1])]))
 
 
 def test_directional_pooling_reads_velocities_relative_to_the_agents():

@@ -31,7 +31,17 @@ from socialpose_core.losses import best_of_k_loss
 from socialpose_core.modules import scene_normal
 from socialpose_plugin_gan.pool_hidden import PoolHiddenNet
 from socialpose_plugin_lstm.grid_pooling import EMBEDDING_ARCHS, GridPooling
-from socialpose_plugin_lstm.recurrent import DisplacementHead, PooledCell, PooledEncoder, decode_steps, shared
+from socialpose_plugin_lstm.recurrent import (
+    OBJECTIVES,
+    DisplacementHead,
+    PooledEncoder,
+    Teacher,
+    decode_steps,
+    encoder_prev,
+    lstm_step,
+    share_embedding,
+    shared,
+)
 
 
 def _positive(instance, attribute, value):
@@ -50,6 +60,7 @@ class GANConfig:
     adversarial_weight: float = 1.0
     d_hidden: int = 128  # the discriminator's LSTM
     detach_pooled: bool = False  # Trajnet++'s generator pools the hidden states with their gradient
+    objective: str = attrs.field(default="primary", validator=validators.in_(OBJECTIVES))
 
     def __attrs_post_init__(self):
         if not 0 < self.noise_dim < self.hidden:
@@ -120,15 +131,22 @@ class TrajectoryDiscriminator(nn.Module):
 
 
 class GANDecoder(nn.Module):
-    """RecurrentFeatures -> Prediction with k modes; holds the discriminator."""
+    """RecurrentFeatures -> Prediction with k modes (Trajnet++'s ``LSTMGenerator`` decoder); holds the discriminator.
 
-    def __init__(self, pooling, c: GANConfig, pooled: int):
+    The first displacement comes from the encoder's last state before any noise (sgan.py:358-372:
+    ``positions`` of the encoder loop, then ``adding_noise``), so it is the same for every sample;
+    then h becomes ``[ReLU(Linear(h)) ⊕ z]`` (sgan.py:191-216), c stays, and the decoder cell runs.
+    """
+
+    def __init__(self, pooling, c: GANConfig, pooled: int, encoder=None):
         super().__init__()
-        shared(self, pooling)
-        self.k, self.noise_dim = c.k, c.noise_dim
-        self.context = nn.Sequential(nn.Linear(c.hidden, c.hidden - c.noise_dim), nn.ReLU())
-        self.step = PooledCell(c.embedding, c.hidden, pooled, embed_pooled=False, detach_pooled=c.detach_pooled)
-        self.head = DisplacementHead(c.hidden, gaussian=False)
+        shared(self, "pooling", pooling)
+        share_embedding(self, encoder, c.embedding)
+        self.k, self.noise_dim, self.detach_pooled = c.k, c.noise_dim, c.detach_pooled
+        self.teacher_forcing = c.objective == "primary"
+        self.mlp_decoder_context = nn.Sequential(nn.Linear(c.hidden, c.hidden - c.noise_dim), nn.ReLU())
+        self.lstm = nn.LSTMCell(c.embedding + pooled, c.hidden)
+        self.hidden2normal = DisplacementHead(c.hidden, gaussian=False)
         self.discriminator = TrajectoryDiscriminator(c.embedding, c.d_hidden)
 
     def forward(self, features, batch, pose, k: Optional[int] = None, salt: int = 0) -> Prediction:
@@ -141,15 +159,25 @@ class GANDecoder(nn.Module):
         def copies(x):  # [A, ...] -> [B·k·N, ...]
             return samples(x[:, None].expand(-1, k, *x.shape[1:]))
 
+        head = self.hidden2normal
+        first = head(features.final)
+        start_prev = encoder_prev(features.per_step[:, -2], head, batch)
         z = agent_noise(batch, (k, self.noise_dim), salt).to(features.final.dtype)
-        h = torch.cat([self.context(features.final)[:, None].expand(-1, k, -1), z], dim=-1)  # [A, k, hidden]
+        state = {"h": samples(torch.cat([self.mlp_decoder_context(features.final)[:, None].expand(-1, k, -1), z], dim=-1))}
         cell = getattr(features, "cell", None)
-        cell = torch.zeros_like(features.final) if cell is None else cell
+        state["c"] = copies(torch.zeros_like(features.final) if cell is None else cell)
         valid = batch.agent_valid & batch.obs_valid[:, :, -1]
         present = valid[:, None].expand(-1, k, -1).reshape(b * k, n)
         p = None if pose is None else copies(pose.final)
-        traj, _, _ = decode_steps(self.step, self.head, self.pooling, samples(h), copies(cell),
-                                  copies(batch.flat(batch.last_obs)), present, p, batch.pred_len)
+
+        def step(pos, prev, now_present):
+            state["h"], state["c"] = lstm_step(self.lstm, self.input_embedding, self.pooling, state["h"], state["c"],
+                                               pos, prev, now_present, p, detach_pooled=self.detach_pooled)
+            return state["h"]
+
+        teacher = Teacher.neighbours(batch).repeat(copies) if self.training and self.teacher_forcing else None
+        traj, _, _ = decode_steps(step, head, (copies(first[0]), None, None), copies(start_prev),
+                                  copies(batch.flat(batch.last_obs)), present, batch.pred_len, teacher)
         traj = traj.reshape(b, k, n, batch.pred_len, 2).transpose(1, 2)  # [B, N, k, T, 2]
         return Prediction(traj=traj, mode_logits=traj.new_zeros(b, n, k), pred_valid=valid)
 
@@ -184,11 +212,11 @@ class GAN(Backbone):
 
     def build_sequence_encoder(self, widths, interaction=None):
         c = self.config
-        return PooledEncoder(interaction, c.embedding, c.hidden, widths.pooling_out, embed_pooled=False,
-                             detach_pooled=c.detach_pooled)
+        self._encoder = PooledEncoder(interaction, c.embedding, c.hidden, widths.pooling_out, detach_pooled=c.detach_pooled)
+        return self._encoder
 
     def build_decoder(self, widths, interaction=None):
-        return GANDecoder(interaction, self.config, widths.pooling_out)
+        return GANDecoder(interaction, self.config, widths.pooling_out, self.__dict__.pop("_encoder", None))
 
     def loss(self, prediction, batch):
         """The variety loss (what the generator minimises besides the adversarial term)."""

@@ -52,8 +52,8 @@ class GridPooling(nn.Module):
         self.own_pose = own_pose and d_pose > 0
         # social channels read [h ⊕ p]; the directional grid reads only the neighbour's pose
         encoded = hidden + d_pose if self.reads_hidden else d_pose
-        self.encode = nn.Linear(encoded, latent) if encoded > 0 else None
-        self.channels = (2 if self.directional else 0) + (latent if self.encode is not None else 0)
+        self.hidden_dim_encoding = nn.Linear(encoded, latent) if encoded > 0 else None
+        self.channels = (2 if self.directional else 0) + (latent if self.hidden_dim_encoding is not None else 0)
         in_dim = n * n * self.channels + (d_pose if self.own_pose else 0)
         if embedding_arch == "one_layer":
             self.embedding = nn.Sequential(nn.Linear(in_dim, out_dim), nn.ReLU())
@@ -78,9 +78,9 @@ class GridPooling(nn.Module):
         parts = []
         if self.directional:
             parts.append(vel[:, None, :, :] - vel[:, :, None, :])  # j's velocity relative to i's
-        if self.encode is not None:
+        if self.hidden_dim_encoding is not None:
             source = states if self.reads_hidden else states[..., self.hidden:]
-            parts.append(self.encode(source)[:, None].expand(b, n_agents, n_agents, -1))
+            parts.append(self.hidden_dim_encoding(source)[:, None].expand(b, n_agents, n_agents, -1))
         return torch.cat(parts, dim=-1)
 
     def grid(self, states: torch.Tensor, pos: torch.Tensor, vel: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
@@ -126,9 +126,9 @@ class GridPooling(nn.Module):
         if self.directional:
             flat_vel = vel.reshape(b * n_agents, 2)
             parts.append(flat_vel[row_j] - flat_vel[row_i])  # j's velocity relative to i's
-        if self.encode is not None:
+        if self.hidden_dim_encoding is not None:
             source = states if self.reads_hidden else states[..., self.hidden:]
-            parts.append(self.encode(source).reshape(b * n_agents, -1)[row_j])
+            parts.append(self.hidden_dim_encoding(source).reshape(b * n_agents, -1)[row_j])
         values = torch.cat(parts, dim=-1)  # [pairs, C]
         cells = self.n * self.n
         channel = torch.arange(self.channels, device=pos.device) * cells  # channel-major columns

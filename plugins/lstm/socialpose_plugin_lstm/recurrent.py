@@ -1,18 +1,34 @@
-"""The recurrent core of the pooling LSTMs and GANs: an LSTM that pools its neighbours at every step.
+"""The recurrent core of the LSTM family and of the GAN generators: Trajnet++'s ``LSTM``.
 
-One step (Trajnet++ ``LSTM.step``), for all agents of all scenes at once:
+Reference: vita-epfl/trajnetplusplusbaselines@99a6e9d, trajnetbaselines/lstm/lstm.py (``LSTM.step``
+91-168, ``LSTM.forward`` 170-264) and lstm/modules.py. One step, for all agents of all scenes at once:
 
-    states = [h ⊕ p]                      (p: the step's pose feature; pose.final when decoding)
-    pooled = pooling(states, pos, vel, present)               [B, N, pooling_out]
-    x      = input(vel, pooled)                               (see ``StepInput``)
-    h, c   = LSTMCell(x, (h, c))          only where the agent is present (masked update)
+    x      = InputEmbedding(pos - prev)            [A, embedding]: ReLU(Linear(4·v)) ⊕ two zero tags
+    pooled = pooling([h ⊕ p], pos, pos - prev, present)   [A, pooling_out]   (pooling backbones)
+    h, c   = LSTMCell([x ⊕ pooled ⊕ extra], (h, c))        only where the agent is present
 
-The encoder runs it over the observed steps; the decoder predicts the first future displacement
-from the encoder's last hidden state and then runs it once per further step, reading the
-positions every agent (neighbours too) has been predicted at. The pooling module is the one the
-adapter built (``build_interaction_encoder``) and handed to both; it is registered once, in the
-model's ``interaction``, and only referenced here (a module registered twice would appear twice in
-the state dict, and safetensors refuses shared tensors).
+The LSTM reads the embedded displacement and the pooled vector side by side (lstm.py:84-85,
+148-149: ``pool_to_input``), 64 + 256 wide (64 + 512 with pose). The pooled hidden states keep
+their gradient (lstm.py:26 clones them); ``detach_pooled`` cuts it, as an option.
+
+Encoder and decoder are two LSTM cells that share one input embedding (lstm.py:70, 84-85); the
+head (``Hidden2Normal``, lstm.py:89) predicts every displacement from the hidden state. The first
+future displacement comes from the encoder's last state (lstm.py:228-232); each decoder step then
+reads the displacement between the two latest positions (lstm.py:240-255). At the first decoder
+step the earlier of the two is the encoder's one-step prediction of the last observed position,
+``obs[T-2] + mu(h[T-2])`` (``positions[-2]``, lstm.py:242), not the observed position; we follow it
+(``encoder_prev``). The predicted positions that feed later steps are detached (lstm.py:242-250).
+
+Teacher forcing (lstm.py:244-250, trainer.py:253-256): in training, the neighbours' true positions
+feed the decoder steps (their pooling and their own steps) while the primary (agent 0) is
+decoded from its own predictions; the loss then covers the primary alone. At prediction nobody is
+teacher-forced (``LSTMPredictor``, lstm.py:303 passes ``n_predict``; the teacher-forced call is
+commented out at 302): every agent is decoded from its own predictions.
+
+The pooling module is the one the adapter built (``build_interaction_encoder``) and handed to
+both; it is registered once, in the model's ``interaction``, and only referenced here (a module
+registered twice would appear twice in the state dict, and safetensors refuses shared tensors).
+The decoder references the encoder's input embedding the same way (``share_embedding``).
 """
 
 from __future__ import annotations
@@ -26,115 +42,210 @@ from torch import nn
 
 from socialpose_core.features import Features, Prediction
 
+REFERENCE = "vita-epfl/trajnetplusplusbaselines@99a6e9d"
+OBJECTIVES = ("primary", "all")
+# Trajnet++'s L2Loss multiplies its mean by 100 (lstm/loss.py:103) and the trainer by the batch
+# size (lstm/trainer.py:263, sgan/trainer.py:392-399 sums per-scene losses): 100 × Σ_scenes mean.
+LOSS_MULTIPLIER = 100.0
+
 
 @attrs.define(eq=False)
 class RecurrentFeatures(Features):
-    """Features of a pooling encoder: per-step hidden states plus the final LSTM cell state."""
+    """Features of a recurrent encoder: per-step hidden states plus the final LSTM cell state.
+
+    ``cat`` and ``map`` keep the cell state, so the staged vanilla decoder still starts from the
+    encoder's (h, c) after the adapter's concatenation fusion.
+    """
 
     cell: Optional[torch.Tensor] = None  # [A, hidden]
 
+    def cat(self, other: Features) -> "RecurrentFeatures":
+        fused = super().cat(other)
+        return RecurrentFeatures(per_step=fused.per_step, mask=fused.mask, final=fused.final, cell=self.cell)
 
-def shared(module: nn.Module, pooling) -> None:
-    """Keep a reference to the adapter's shared pooling module without registering it again."""
-    if pooling is None:
-        raise ValueError(f"{type(module).__name__} needs the pooling module (the adapter passes the interaction encoder)")
-    object.__setattr__(module, "pooling", pooling)
+    def map(self, fn) -> "RecurrentFeatures":
+        mapped = super().map(fn)
+        return RecurrentFeatures(per_step=mapped.per_step, mask=mapped.mask, final=mapped.final, cell=self.cell)
 
 
-class StepInput(nn.Module):
-    """What the LSTM cell reads at a step: the displacement (scaled, as Trajnet++'s ×4) and the pooled vector.
+def shared(module: nn.Module, name: str, other: Optional[nn.Module]) -> None:
+    """Keep a plain reference to a module registered elsewhere in the model (not registered again)."""
+    object.__setattr__(module, name, other)
 
-    ``embed_pooled=True`` (Trajnet++'s LSTM): ReLU(Linear([v ⊕ pooled])) of width ``embedding``;
-    ``False`` (its GAN generator): [ReLU(Linear(v)) ⊕ pooled].
+
+class InputEmbedding(nn.Module):
+    """Trajnet++'s ``InputEmbedding`` (lstm/modules.py:4-30, ``use_tags=True``): ``embedding`` wide.
+
+    ``[ReLU(Linear(4·v)) ⊕ 0 ⊕ 0]``: the Linear gives ``embedding - 2`` columns and two zero
+    columns follow (the start tags, never set at the steps the reference runs); ×4 scales the
+    displacement (lstm.py:69).
     """
 
-    def __init__(self, embedding: int, pooled: int, embed_pooled: bool, scale: float = 4.0):
+    TAGS = 2
+
+    def __init__(self, embedding: int, scale: float = 4.0):
         super().__init__()
-        self.scale, self.embed_pooled = scale, embed_pooled
-        self.embed = nn.Sequential(nn.Linear(2 + pooled if embed_pooled else 2, embedding), nn.ReLU())
-        self.width = embedding if embed_pooled else embedding + pooled
+        if embedding <= self.TAGS:
+            raise ValueError(f"embedding must be larger than {self.TAGS} (the tag columns), got {embedding}")
+        self.scale, self.width = scale, embedding
+        self.input_embeddings = nn.Sequential(nn.Linear(2, embedding - self.TAGS), nn.ReLU())
 
-    def forward(self, vel, pooled):
-        if self.embed_pooled:
-            return self.embed(torch.cat([vel * self.scale, pooled], dim=-1))
-        return torch.cat([self.embed(vel * self.scale), pooled], dim=-1)
+    def forward(self, vel: torch.Tensor) -> torch.Tensor:
+        x = self.input_embeddings(vel * self.scale)
+        return torch.cat([x, x.new_zeros(*x.shape[:-1], self.TAGS)], dim=-1)
 
 
-class PooledCell(nn.Module):
-    """One pooled LSTM step over [B, N] agents (flattened to A = B·N rows)."""
+def lstm_step(lstm, embedding, pooling, h, c, pos, prev, present, pose=None, extra=None, detach_pooled=False):
+    """One masked step over [B, N] agents (A = B·N rows): pos, prev [A, 2]; present [B, N] bool.
 
-    def __init__(self, embedding: int, hidden: int, pooled: int, embed_pooled: bool, detach_pooled: bool):
-        super().__init__()
-        self.input = StepInput(embedding, pooled, embed_pooled)
-        self.cell = nn.LSTMCell(self.input.width, hidden)
-        self.detach_pooled = detach_pooled  # Trajnet++'s LSTM pools detached hidden states
-
-    def forward(self, pooling, h, c, pos, vel, present, pose):
-        b, n = present.shape
-        hp = h.detach() if self.detach_pooled else h
+    ``pose`` [A, d_pose] joins the states the pooling reads; ``extra`` [A, e] joins the LSTM's input.
+    """
+    b, n = present.shape
+    vel = pos - prev
+    parts = [embedding(vel)]
+    if pooling is not None:
+        hp = h.detach() if detach_pooled else h
         states = hp if pose is None else torch.cat([hp, pose], dim=-1)
         pooled = pooling(states.reshape(b, n, -1), pos.reshape(b, n, 2), vel.reshape(b, n, 2), present)
-        h2, c2 = self.cell(self.input(vel, pooled.reshape(b * n, -1)), (h, c))
-        m = present.reshape(-1, 1)
-        return torch.where(m, h2, h), torch.where(m, c2, c)
+        parts.append(pooled.reshape(b * n, -1))
+    if extra is not None:
+        parts.append(extra)
+    h2, c2 = lstm(torch.cat(parts, dim=-1), (h, c))
+    m = present.reshape(-1, 1)
+    return torch.where(m, h2, h), torch.where(m, c2, c)
 
 
 class PooledEncoder(nn.Module):
-    """Observed trajectory -> RecurrentFeatures: pooled LSTM steps over the observed displacements."""
+    """Observed trajectory -> RecurrentFeatures (Trajnet++'s encoder loop, lstm.py:225-232).
 
-    def __init__(self, pooling, embedding: int, hidden: int, pooled: int, embed_pooled: bool = True,
-                 detach_pooled: bool = True):
+    ``pooling=None`` (``pooled=0``) is the vanilla LSTM's encoder: the same class without pooling
+    (trainer.py:469-494 builds ``LSTM(pool=None)`` for ``--type vanilla``).
+    """
+
+    def __init__(self, pooling, embedding: int, hidden: int, pooled: int, detach_pooled: bool = False):
         super().__init__()
-        shared(self, pooling)
-        self.hidden = hidden
-        self.step = PooledCell(embedding, hidden, pooled, embed_pooled, detach_pooled)
+        if (pooling is None) != (pooled == 0):
+            raise ValueError(f"{type(self).__name__}: a pooling module needs its width and no pooling none (got {pooled})")
+        shared(self, "pooling", pooling)
+        self.hidden, self.detach_pooled = hidden, detach_pooled
+        self.input_embedding = InputEmbedding(embedding)
+        self.lstm = nn.LSTMCell(embedding + pooled, hidden)
 
     def forward(self, batch, pose):
-        pos, vel, valid = batch.obs_traj, batch.obs_vel, batch.obs_valid & batch.agent_valid[..., None]
+        pos, valid = batch.obs_traj, batch.obs_valid & batch.agent_valid[..., None]
         h = pos.new_zeros(batch.A, self.hidden)
         c = torch.zeros_like(h)
         steps = [h]
         for t in range(1, batch.obs_len):
             present = valid[:, :, t] & valid[:, :, t - 1]  # a displacement is known
-            p = None if pose is None else pose.per_step[:, t]
-            h, c = self.step(self.pooling, h, c, batch.flat(pos[:, :, t]), batch.flat(vel[:, :, t]), present, p)
+            p = None if pose is None or self.pooling is None else pose.per_step[:, t]
+            h, c = lstm_step(self.lstm, self.input_embedding, self.pooling, h, c, batch.flat(pos[:, :, t]),
+                             batch.flat(pos[:, :, t - 1]), present, p, detach_pooled=self.detach_pooled)
             steps.append(h)
         return RecurrentFeatures(per_step=torch.stack(steps, dim=1), mask=batch.flat(batch.obs_valid), final=h, cell=c)
+
+
+def share_embedding(decoder: nn.Module, encoder: Optional[nn.Module], embedding: int) -> None:
+    """The decoder reads displacements through the encoder's input embedding (lstm.py:70: one
+    ``input_embedding`` for both cells). Without an encoder of ours (a plugin replaced it) the
+    decoder owns one."""
+    theirs = getattr(encoder, "input_embedding", None)
+    if isinstance(theirs, InputEmbedding) and theirs.width == embedding:
+        shared(decoder, "input_embedding", theirs)
+    else:
+        decoder.input_embedding = InputEmbedding(embedding)
 
 
 class DisplacementHead(nn.Module):
     """Hidden state -> the next displacement's mean, or (Gaussian) mean, scales and correlation.
 
-    Trajnet++'s ``Hidden2Normal`` ranges: sigma = 0.01 + 0.2·sigmoid, and the correlation 0.7·tanh
-    (Trajnet++ uses 0.7·sigmoid, which allows only positive correlation).
+    Trajnet++'s ``Hidden2Normal`` (lstm/modules.py:51-64) has five outputs whatever the loss; with
+    the MSE only its first two are read (loss.py:127), so ours has two (a reference checkpoint
+    loads into it as its first two rows). Gaussian ranges as the reference: sigma =
+    0.01 + 0.2·sigmoid; the correlation 0.7·tanh (the reference's 0.7·sigmoid allows only positive
+    correlation).
     """
 
-    def __init__(self, hidden: int, gaussian: bool):
+    def __init__(self, in_dim: int, gaussian: bool):
         super().__init__()
         self.gaussian = gaussian
-        self.linear = nn.Linear(hidden, 5 if gaussian else 2)
+        self.linear = nn.Linear(in_dim, 5 if gaussian else 2)
 
     def forward(self, h):
         out = self.linear(h)
         if not self.gaussian:
             return out, None, None
-        return out[:, :2], 0.01 + 0.2 * torch.sigmoid(out[:, 2:4]), 0.7 * torch.tanh(out[:, 4])
+        return out[..., :2], 0.01 + 0.2 * torch.sigmoid(out[..., 2:4]), 0.7 * torch.tanh(out[..., 4])
 
 
-def decode_steps(step: PooledCell, head: DisplacementHead, pooling, h, c, last_pos, present, pose, pred_len: int):
-    """Roll the decoder out over [B, N] agents (A rows). Returns positions [A, T, 2], scales, corrs.
+def encoder_prev(head_in_prev: torch.Tensor, head: DisplacementHead, batch) -> torch.Tensor:
+    """[A, 2]: where the first decoder step's displacement starts (Trajnet++'s ``positions[-2]``).
 
-    The first displacement comes from the encoder's last hidden state; each further step pools
-    the positions every agent was predicted at (detached, as Trajnet++).
+    ``obs[T-2] + mu(h[T-2])``: the encoder's one-step prediction of the last observed position
+    (lstm.py:232, 242), where the encoder's step into T-2 ran; else (fewer than three observed
+    steps, or the agent was missing at T-3 or T-2, where the reference has NaN and drops the
+    agent) the last observed position. ``head_in_prev`` [A, d]: what the head read at T-2.
     """
-    mu, sigma, rho = head(h)
-    pos, prev = last_pos + mu, last_pos
+    last = batch.flat(batch.last_obs)
+    if batch.obs_len < 3:
+        return last
+    mu = head(head_in_prev)[0]
+    ok = batch.flat(batch.obs_valid[:, :, -2] & batch.obs_valid[:, :, -3])[:, None]
+    return torch.where(ok, batch.flat(batch.obs_traj[:, :, -2]) + mu, last).detach()
+
+
+@attrs.frozen
+class Teacher:
+    """Teacher forcing of the decoder: the ``forced`` rows [A] read their true positions.
+
+    truth [A, T_pred, 2] and known [A, T_pred]; ``last`` [A, 2] and ``last_known`` [A]: the last
+    observed position, where the true positions start (lstm.py:235-237).
+    """
+
+    truth: torch.Tensor
+    known: torch.Tensor
+    last: torch.Tensor
+    last_known: torch.Tensor
+    forced: torch.Tensor
+
+    @staticmethod
+    def neighbours(batch) -> "Teacher":
+        """Every agent but the primary of its scene is forced (lstm.py:244-250)."""
+        forced = (torch.arange(batch.N, device=batch.device) > 0).expand(batch.B, -1) & batch.agent_valid
+        return Teacher(truth=batch.flat(batch.fut_traj), known=batch.flat(batch.fut_valid),
+                       last=batch.flat(batch.last_obs), last_known=batch.flat(batch.obs_valid[:, :, -1]),
+                       forced=batch.flat(forced))
+
+    def repeat(self, copies) -> "Teacher":
+        """The same teacher for rows rearranged by ``copies`` ([A, ...] -> [A', ...])."""
+        return Teacher(*(copies(x) for x in (self.truth, self.known, self.last, self.last_known, self.forced)))
+
+
+def decode_steps(step, head, first, start_prev, last_pos, present, pred_len: int, teacher: Optional[Teacher] = None):
+    """Roll a decoder out over [B, N] agents (A rows). Returns positions [A, T, 2], scales, corrs.
+
+    ``first``: (mu, sigma, rho) of the first displacement, from the encoder's last state;
+    ``start_prev`` [A, 2]: the first decoder step's earlier position (``encoder_prev``);
+    ``step(pos, prev, present) -> head input`` runs one LSTM step and returns what the head reads.
+    Each further step reads the two latest positions: the agent's own predictions (detached), or
+    for the teacher's forced rows their true ones (present where both are known).
+    """
+    mu, sigma, rho = first
+    pos = last_pos + mu
+    prev = start_prev
     positions, sigmas, rhos = [pos], [sigma], [rho]
-    for _ in range(1, pred_len):
-        cur = pos.detach()
-        h, c = step(pooling, h, c, cur, cur - prev, present, pose)
-        mu, sigma, rho = head(h)
-        prev, pos = cur, pos + mu
+    for t in range(1, pred_len):
+        cur, before, now_present = pos.detach(), prev, present
+        if teacher is not None:
+            f = teacher.forced[:, None]
+            true_before = teacher.last if t == 1 else teacher.truth[:, t - 2]
+            known_before = teacher.last_known if t == 1 else teacher.known[:, t - 2]
+            cur = torch.where(f, teacher.truth[:, t - 1], cur)
+            before = torch.where(f, true_before, before)
+            forced_present = (teacher.known[:, t - 1] & known_before).reshape(present.shape)
+            now_present = torch.where(teacher.forced.reshape(present.shape), forced_present, present)
+        mu, sigma, rho = head(step(cur, before, now_present))
+        prev, pos = cur, cur + mu
         positions.append(pos)
         sigmas.append(sigma)
         rhos.append(rho)
@@ -144,14 +255,16 @@ def decode_steps(step: PooledCell, head: DisplacementHead, pooling, h, c, last_p
 
 
 class PooledDecoder(nn.Module):
-    """RecurrentFeatures -> Prediction (one mode): pooled LSTM steps over the predicted displacements."""
+    """RecurrentFeatures -> Prediction (one mode): Trajnet++'s decoder loop with the shared pooling."""
 
     def __init__(self, pooling, embedding: int, hidden: int, pooled: int, gaussian: bool = False,
-                 embed_pooled: bool = True, detach_pooled: bool = True):
+                 detach_pooled: bool = False, teacher_forcing: bool = True, encoder: Optional[nn.Module] = None):
         super().__init__()
-        shared(self, pooling)
-        self.step = PooledCell(embedding, hidden, pooled, embed_pooled, detach_pooled)
-        self.head = DisplacementHead(hidden, gaussian)
+        shared(self, "pooling", pooling)
+        share_embedding(self, encoder, embedding)
+        self.detach_pooled, self.teacher_forcing = detach_pooled, teacher_forcing
+        self.lstm = nn.LSTMCell(embedding + pooled, hidden)
+        self.hidden2normal = DisplacementHead(hidden, gaussian)
 
     def forward(self, features, batch, pose):
         h = features.final
@@ -159,18 +272,73 @@ class PooledDecoder(nn.Module):
         c = torch.zeros_like(h) if c is None else c
         valid = batch.agent_valid & batch.obs_valid[:, :, -1]
         p = None if pose is None else pose.final
-        traj, scale, corr = decode_steps(self.step, self.head, self.pooling, h, c, batch.flat(batch.last_obs),
-                                         valid, p, batch.pred_len)
+        state = {"h": h, "c": c}
+
+        def step(pos, prev, present):
+            state["h"], state["c"] = lstm_step(self.lstm, self.input_embedding, self.pooling, state["h"], state["c"],
+                                               pos, prev, present, p, detach_pooled=self.detach_pooled)
+            return state["h"]
+
+        teacher = Teacher.neighbours(batch) if self.training and self.teacher_forcing else None
+        head = self.hidden2normal
+        traj, scale, corr = decode_steps(step, head, head(h), encoder_prev(features.per_step[:, -2], head, batch),
+                                         batch.flat(batch.last_obs), valid, batch.pred_len, teacher)
         one = lambda x: None if x is None else batch.unflat(x)[:, :, None]  # noqa: E731  [B, N, 1, ...]
         return Prediction(traj=one(traj), mode_logits=traj.new_zeros(batch.B, batch.N, 1), pred_valid=valid,
                           scale=one(scale), corr=one(corr))
 
 
-def gaussian_nll_loss(prediction, batch) -> torch.Tensor:
-    """Trajnet++'s ``PredictionLoss``: bivariate normal NLL of each step's displacement (most likely mode).
+def counted_agents(prediction, batch, primary_only: bool) -> torch.Tensor:
+    """[B, N] bool: the agents a loss covers (agent 0 alone with ``primary_only``)."""
+    agents = prediction.pred_valid & batch.agent_valid
+    if primary_only:
+        agents = agents & (torch.arange(batch.N, device=agents.device) == 0)
+    return agents
 
-    ``prediction.scale`` / ``corr`` describe each predicted step's displacement from the previous
-    one; the targets are the true displacements, over steps whose both ends are known.
+
+def displacement_l2(traj: torch.Tensor, batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """Trajnet++'s L2 loss per agent and mode (lstm/loss.py:93-135): [B, N, K] and its mask [B, N].
+
+    The mean over the known future steps and both coordinates of the squared error of each
+    predicted displacement against the true one (``rel_outputs`` against ``targets``,
+    trainer.py:254), times 100. traj [B, N, K, T, 2].
+    """
+    last = batch.last_obs[:, :, None, None]
+    pred_disp = traj - torch.cat([last.expand(-1, -1, traj.shape[2], -1, -1), traj[:, :, :, :-1]], dim=3)
+    true_disp = batch.fut_traj - torch.cat([batch.last_obs[:, :, None], batch.fut_traj[:, :, :-1]], dim=2)
+    prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
+    known = (batch.fut_valid & prev_ok).float()  # [B, N, T]
+    err = ((pred_disp - true_disp[:, :, None]) ** 2).mean(-1)  # [B, N, K, T]
+    steps = known.sum(-1)  # [B, N]
+    per_agent = (err * known[:, :, None]).sum(-1) / steps.clamp_min(1.0)[..., None]
+    return LOSS_MULTIPLIER * per_agent, steps > 0
+
+
+def l2_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
+    """The LSTMs' MSE (paper §IV-D) as Trajnet++ computes it: Σ over the counted agents of their
+    displacement L2 (``displacement_l2``, most likely mode). With the primary alone and full
+    futures this is the reference's ``L2Loss(...) * batch_size`` (trainer.py:263)."""
+    best = prediction.best_mode()[..., None]  # [B, N, 1]
+    per_agent, has_future = displacement_l2(prediction.traj, batch)
+    counted = (counted_agents(prediction, batch, primary_only) & has_future).float()
+    return (per_agent.gather(2, best).squeeze(2) * counted).sum()
+
+
+def variety_l2_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
+    """The GANs' variety loss as Trajnet++ computes it (sgan/trainer.py:371-400): per agent the
+    smallest displacement L2 over the K samples, summed over the counted agents."""
+    per_agent, has_future = displacement_l2(prediction.traj, batch)
+    counted = (counted_agents(prediction, batch, primary_only) & has_future).float()
+    return (per_agent.min(dim=-1).values * counted).sum()
+
+
+def gaussian_nll_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
+    """Bivariate normal NLL of each step's displacement (most likely mode), mean over counted steps.
+
+    The option ``loss="nll"``; Trajnet++'s ``PredictionLoss`` (lstm/loss.py:6-91) is this NLL's
+    likelihood mixed with a wide background (0.2 · N(mu, 3)) plus 0.01 inside the log; ours is the
+    plain NLL. ``prediction.scale`` / ``corr`` describe each predicted step's displacement from the
+    previous one; the targets are the true displacements, over steps whose both ends are known.
     """
     if prediction.scale is None:
         raise ValueError("the Gaussian NLL loss needs a prediction with scale and corr (set loss='nll')")
@@ -182,9 +350,11 @@ def gaussian_nll_loss(prediction, batch) -> torch.Tensor:
     pred_disp = traj - torch.cat([last, traj[:, :, :-1]], dim=2)
     true_disp = batch.fut_traj - torch.cat([last, batch.fut_traj[:, :, :-1]], dim=2)
     prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
-    mask = (batch.fut_valid & prev_ok & prediction.pred_valid[..., None] & batch.agent_valid[..., None]).float()
+    agents = counted_agents(prediction, batch, primary_only)
+    mask = batch.fut_valid & prev_ok & agents[..., None]
+    scale = torch.where(mask[..., None], scale, torch.ones_like(scale))  # agents the model dropped carry 0
     z = (true_disp - pred_disp) / scale
     one_minus = (1 - corr ** 2).clamp_min(1e-6)
     nll = (torch.log(2 * math.pi * scale[..., 0] * scale[..., 1] * one_minus.sqrt())
            + (z[..., 0] ** 2 + z[..., 1] ** 2 - 2 * corr * z[..., 0] * z[..., 1]) / (2 * one_minus))
-    return (nll * mask).sum() / mask.sum().clamp_min(1.0)
+    return torch.where(mask, nll, torch.zeros_like(nll)).sum() / mask.sum().clamp_min(1)
