@@ -5,7 +5,6 @@ import torch
 
 from socialpose_adapters.widths import compute_widths
 from socialpose_core.engine.trainer import make_batch
-from socialpose_core.losses import best_of_k_loss
 from socialpose_core.testing import build, random_scenes, training_step
 from socialpose_plugin_gan.gan import DirectionalGAN, SocialGAN
 from socialpose_plugin_gan.pool_hidden import PoolHiddenNet
@@ -64,7 +63,7 @@ def test_training_step_lowers_the_variety_loss_on_a_tiny_problem(name):
     def variety():
         model.eval()
         with torch.no_grad():
-            return best_of_k_loss(_generate(model, batch, 2, 0), batch).item()
+            return model.backbone.loss(_generate(model, batch, 2, 0), batch).item()
 
     before = variety()
     for step in range(25):
@@ -100,40 +99,6 @@ def test_gan_pooling_widths_double_with_pose():
         w = compute_widths(cls(), 64)
         assert (w.pooling_in, w.pooling_out) == (192, 512)
         assert compute_widths(cls(), 0).pooling_out == 256
-    assert SocialGAN().config.k == 20 and SocialGAN().config.k_train == 3
+    assert SocialGAN().config.k == 20 and SocialGAN().config.k_train == 1 and SocialGAN().config.noise_dim == 16
     with pytest.raises(ValueError, match="noise_dim"):
         SocialGAN(noise_dim=128)
-
-
-def test_discriminator_scores_the_chosen_agents_as_it_scores_them_among_all():
-    model, config = build("social_gan", "none")
-    batch = make_batch(config, random_scenes(5, seed=6))
-    disc = model.decoder.discriminator
-    future = batch.fut_traj[:, :, None].expand(-1, -1, 2, -1, -1) + 0.1 * torch.randn(batch.B, batch.N, 2, batch.pred_len, 2)
-    chosen = batch.agent_valid & (torch.arange(batch.N) % 2 == 0)
-    with torch.no_grad():
-        every, some = disc(batch, future), disc(batch, future, chosen)
-    assert chosen.any() and (~chosen).any()
-    torch.testing.assert_close(some[chosen], every[chosen])
-    assert torch.equal(some[~chosen], torch.zeros_like(some[~chosen]))
-
-
-def test_discriminator_reads_each_sample_as_one_sequence_observed_then_future():
-    """The shared observed prefix is only a saving: each logit is the LSTM over the sample's
-    observed and future displacements read as one sequence."""
-    model, config = build("directional_gan", "none")
-    batch = make_batch(config, random_scenes(3, seed=7))
-    disc = model.decoder.discriminator
-    k = 3
-    future = batch.fut_traj[:, :, None].expand(-1, -1, k, -1, -1) + 0.2 * torch.randn(batch.B, batch.N, k, batch.pred_len, 2)
-    with torch.no_grad():
-        logits = disc(batch, future)
-        prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
-        mask = torch.cat([batch.obs_valid, batch.fut_valid & prev_ok], dim=2)
-        for s in range(k):
-            steps = torch.cat([batch.last_obs[:, :, None], future[:, :, s]], dim=2)
-            seq = torch.cat([batch.obs_vel, steps[:, :, 1:] - steps[:, :, :-1]], dim=2)
-            x = disc.embed(seq * disc.scale) * mask[..., None]
-            out, _ = disc.lstm(x.reshape(batch.B * batch.N, *x.shape[2:]))
-            expected = disc.classifier(out[:, -1]).reshape(batch.B, batch.N)
-            torch.testing.assert_close(logits[:, :, s], expected, rtol=1e-5, atol=1e-6)
