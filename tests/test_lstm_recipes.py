@@ -1,0 +1,210 @@
+"""The LSTM family follows Trajnet++'s LSTM (trajnetbaselines/lstm/lstm.py @99a6e9d) step by step.
+
+The reference loops scene by scene and agent by agent; ``trajnetpp_rollout`` below is that loop
+written out (lstm.py:170-264) with our model's own weights, and our vectorised model must give
+the same positions.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from socialpose_core.backbone import NeighbourRule
+from socialpose_core.engine.trainer import make_batch
+from socialpose_core.plugins import get_manager
+from socialpose_core.scene import Scene, SceneMeta
+from socialpose_core.testing import TEST_PROTOCOL, build, smoke_config
+from socialpose_core.engine.trainer import make_model
+from socialpose_plugin_lstm.recurrent import InputEmbedding, l2_loss, lstm_step
+
+LSTMS = ["vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm"]
+FAMILY = LSTMS + ["social_gan", "directional_gan"]
+
+
+def walkers(count: int, seed: int, agents: int = 3) -> list[Scene]:
+    """Scenes of ``agents`` fully observed walkers within a few metres of each other."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(TEST_PROTOCOL.seq_len)[:, None] * TEST_PROTOCOL.dt
+    scenes = []
+    for s in range(count):
+        start = rng.uniform(-1.5, 1.5, (agents, 1, 2))
+        vel = rng.uniform(-1.2, 1.2, (agents, 1, 2))
+        wiggle = 0.05 * rng.standard_normal((agents, TEST_PROTOCOL.seq_len, 2)).cumsum(1)
+        traj = (start + vel * t[None] + wiggle).astype(np.float32)
+        scenes.append(Scene(traj=traj, valid=np.ones(traj.shape[:2], bool),
+                            meta=SceneMeta(dataset="walkers", scene_id=f"w{seed}-{s}", protocol=TEST_PROTOCOL)))
+    return scenes
+
+
+def trajnetpp_rollout(model, batch, teacher: bool):
+    """lstm.py's forward for each scene alone, agent rows as the reference keeps them: [B, N, T, 2]."""
+    enc, dec = model.sequence_encoder, model.decoder
+    emb = enc.input_embedding
+    pool = model.interaction if model.backbone.kind == "recurrent" else None
+    head = dec.hidden2normal.linear
+
+    def step(lstm, h, c, o1, o2):
+        vel = o2 - o1
+        x = torch.cat([torch.relu(emb.input_embeddings[0](vel * 4.0)), torch.zeros(len(vel), 2)], dim=1)
+        if pool is not None:
+            present = torch.ones(1, len(vel), dtype=torch.bool)
+            x = torch.cat([x, pool(h[None], o2[None], vel[None], present)[0]], dim=1)
+        h, c = lstm(x, (h, c))
+        return h, c, head(h)[:, :2]
+
+    out = []
+    for s in range(batch.B):
+        obs, fut = batch.obs_traj[s], batch.fut_traj[s]  # [N, T, 2]
+        n = obs.shape[0]
+        h = torch.zeros(n, enc.lstm.hidden_size)
+        c = torch.zeros_like(h)
+        positions = []
+        for t in range(1, obs.shape[1]):
+            h, c, mu = step(enc.lstm, h, c, obs[:, t - 1], obs[:, t])
+            positions.append(obs[:, t] + mu)
+        truth = [obs[:, -1]] + [fut[:, t] for t in range(fut.shape[1] - 1)]
+        for t in range(fut.shape[1] - 1):
+            if teacher:
+                o1, o2 = truth[t].clone(), truth[t + 1].clone()
+                o1[0], o2[0] = positions[-2][0], positions[-1][0]
+            else:
+                o1, o2 = positions[-2], positions[-1]
+            h, c, mu = step(dec.lstm, h, c, o1, o2)
+            positions.append(o2 + mu)
+        out.append(torch.stack(positions[-fut.shape[1]:], dim=1))
+    return torch.stack(out)
+
+
+@pytest.mark.parametrize("name", LSTMS)
+@pytest.mark.parametrize("training", [False, True])
+def test_the_vectorised_model_is_trajnetpps_step_by_step_loop(name, training):
+    """(h, c) carried from encoder to decoder, ×4 and the zero tags, the pooled vector beside the
+    embedding, the first decoder step from positions[-2], and (training) the neighbours' truth."""
+    model, config = build(name, "none")
+    batch = make_batch(config, walkers(3, seed=1))
+    model.train(training)
+    with torch.no_grad():
+        ours = model(batch).traj[:, :, 0]
+        expected = trajnetpp_rollout(model, batch, teacher=training and name != "vanilla_lstm")
+    # vanilla: no teacher forcing needed, the primary's rows are the same either way
+    rows = slice(0, 1) if training and name == "vanilla_lstm" else slice(None)
+    torch.testing.assert_close(ours[:, rows], expected[:, rows], atol=2e-5, rtol=0)
+
+
+def test_one_input_embedding_serves_encoder_and_decoder_and_is_saved_once():
+    model, _ = build("social_lstm", "3d")
+    assert model.decoder.input_embedding is model.sequence_encoder.input_embedding
+    keys = [k for k in model.state_dict() if "input_embedding" in k]
+    assert keys == ["sequence_encoder.input_embedding.input_embeddings.0.weight",
+                    "sequence_encoder.input_embedding.input_embeddings.0.bias"]
+
+
+def test_parameter_names_stay_as_the_parity_check_maps_them():
+    model, _ = build("social_lstm", "none")
+    assert sorted(model.state_dict()) == sorted([
+        "interaction.hidden_dim_encoding.weight", "interaction.hidden_dim_encoding.bias",
+        "interaction.embedding.0.weight", "interaction.embedding.0.bias",
+        "interaction.embedding.2.weight", "interaction.embedding.2.bias",
+        "sequence_encoder.input_embedding.input_embeddings.0.weight",
+        "sequence_encoder.input_embedding.input_embeddings.0.bias",
+        *(f"{part}.lstm.{p}" for part in ("sequence_encoder", "decoder")
+          for p in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")),
+        "decoder.hidden2normal.linear.weight", "decoder.hidden2normal.linear.bias",
+    ])
+
+
+@pytest.mark.parametrize("name", ["social_lstm", "directional_lstm", "dir_social_lstm"])
+def test_the_cell_reads_the_embedding_and_the_pooled_vector_side_by_side(name):
+    cls = get_manager().backbone(name)
+    from socialpose_adapters.widths import compute_widths
+
+    for d_pose, pooled in ((0, 256), (64, 512)):
+        model = make_model(smoke_config(name, "none"))  # smoke sizes for the model; full widths below
+        widths = compute_widths(cls(), d_pose)
+        assert widths.pooling_out == pooled
+        encoder = cls().build_sequence_encoder(widths, model.interaction)
+        assert encoder.lstm.input_size == 64 + pooled and encoder.input_embedding.width == 64
+
+
+def test_pooled_hidden_states_keep_their_gradient_unless_detached():
+    torch.manual_seed(0)
+    lstm, emb = torch.nn.LSTMCell(8 + 4, 4), InputEmbedding(8)
+    with torch.no_grad():
+        lstm.weight_hh.zero_()  # h reaches the output through the pooled vector only
+    through_pool = lambda states, pos, vel, present: states  # noqa: E731
+    pos, prev, present = torch.randn(3, 2), torch.randn(3, 2), torch.ones(1, 3, dtype=torch.bool)
+    for detach, expect_grad in ((False, True), (True, False)):
+        h = torch.randn(3, 4, requires_grad=True)
+        out, _ = lstm_step(lstm, emb, through_pool, h, torch.zeros(3, 4), pos, prev, present, detach_pooled=detach)
+        (grad,) = torch.autograd.grad(out.sum(), h, allow_unused=True)
+        assert (grad is not None and grad.abs().sum() > 0) == expect_grad
+
+
+@pytest.mark.parametrize("name", ["social_lstm", "directional_lstm"])
+def test_neighbours_are_teacher_forced_in_training_only_and_the_primary_never_reads_its_future(name):
+    model, config = build(name, "none")
+    batch = make_batch(config, walkers(2, seed=3))
+
+    def primary(train, change):
+        b = make_batch(config, walkers(2, seed=3))
+        b.fut_traj[:, change] += 0.5
+        model.train(train)
+        with torch.no_grad():
+            return model(b).traj[:, 0]
+
+    with torch.no_grad():
+        model.train(True)
+        base_train = model(batch).traj[:, 0]
+        model.eval()
+        base_eval = model(batch).traj[:, 0]
+    assert not torch.allclose(primary(True, slice(1, None)), base_train)  # the neighbours' truth is read
+    torch.testing.assert_close(primary(True, 0), base_train)  # never the primary's own
+    torch.testing.assert_close(primary(False, slice(None)), base_eval)  # at prediction nobody's
+    model = make_model(smoke_config(name, "none", backbone_config={"objective": "all"}))
+    model.train()
+    with torch.no_grad():
+        a = model(batch).traj
+        changed = make_batch(config, walkers(2, seed=3))
+        changed.fut_traj += 0.5
+        torch.testing.assert_close(model(changed).traj, a)
+
+
+def test_the_loss_is_trajnetpps_l2_of_the_primarys_displacements():
+    model, config = build("directional_lstm", "none")
+    batch = make_batch(config, walkers(3, seed=4))
+    model.eval()
+    with torch.no_grad():
+        pred = model(batch)
+        loss = model.backbone.loss(pred, batch)
+        # loss.py:93-135 × batch size (trainer.py:263): 100 · B · mean over (steps, primaries, xy)
+        traj = pred.traj[:, 0, 0]  # [B, T, 2]
+        pred_disp = traj - torch.cat([batch.last_obs[:, 0, None], traj[:, :-1]], dim=1)
+        fut = batch.fut_traj[:, 0]
+        true_disp = fut - torch.cat([batch.last_obs[:, 0, None], fut[:, :-1]], dim=1)
+        expected = 100 * batch.B * ((pred_disp - true_disp) ** 2).mean()
+    torch.testing.assert_close(loss, expected)
+    every = l2_loss(pred, batch, primary_only=False)
+    assert every > loss  # the neighbours' errors join with objective="all"
+
+
+@pytest.mark.parametrize("name", FAMILY)
+def test_every_backbone_of_the_family_drops_neighbours_never_within_6_m(name):
+    cls = get_manager().backbone(name)
+    assert cls().neighbour_rule() == NeighbourRule(within_m=6.0)
+    assert cls(neighbours_within_m=None).neighbour_rule() == NeighbourRule()
+
+
+@pytest.mark.parametrize("name", FAMILY)
+def test_the_schedule_is_trajnetpps_trainer(name):
+    d = get_manager().backbone(name).train_defaults
+    assert (d.lr, d.lr_step, d.lr_gamma, d.weight_decay, d.batch_size, d.epochs, d.grad_clip) == \
+        (1e-3, 10, 0.1, 1e-4, 8, 25, None)
+
+
+def test_social_lstm_is_trajnetpps_readme_run_and_the_others_the_trainer_defaults():
+    cls = get_manager().backbone
+    social = cls("social_lstm")().config
+    assert (social.n, social.embedding_arch, social.layer_dim) == (16, "two_layer", 1024)
+    for name in ("directional_lstm", "dir_social_lstm"):
+        c = cls(name)().config
+        assert (c.n, c.embedding_arch) == (12, "one_layer")
