@@ -6,7 +6,7 @@ give one logit per scored trajectory. ``futures`` is [B, S, N, T_pred, 2]: S fut
 
 Deliberate difference: both references build the classifier with a ``make_mlp`` that puts the
 activation after every layer, the last one included (trajnetbaselines/sgan/sgan.py:34-44, 443-446;
-agrimgupta92/sgan sgan/models.py:5-17, 569-575), so their logit is ReLU'd: never below 0 (the
+agrimgupta92/sgan sgan/models.py:5-17, 572-577), so their logit is ReLU'd: never below 0 (the
 discriminator can never call a trajectory fake with probability above 1/2), and once the last
 pre-activation is negative for every input no gradient reaches the discriminator again. Ours
 ends in the plain Linear: the logit the BCE loss is meant to read.
@@ -31,7 +31,7 @@ def _sequences(batch, futures):
 
 class PooledDiscriminator(nn.Module):
     """Trajnet++'s ``LSTMDiscriminator`` (sgan/sgan.py:401-576): a pooled LSTM over every agent of
-    the scene, observed then future, with its own copy of the generator's pooling (trainer.py:582:
+    the scene, observed then future, with its own copy of the generator's pooling (sgan/trainer.py:590-592:
     ``copy.deepcopy(pool)``, here built fresh without pose), scoring the primary's final hidden
     state through 128 → 64 → 32 → 1 (sgan.py:443; ReLU between the layers). -> logits [B, S]."""
 

@@ -83,7 +83,7 @@ class GANConfig:
     vita-epfl/trajnetplusplusbaselines@99a6e9d trajnetbaselines/sgan/ for what it leaves open.
 
     embedding: 64, paper §IV-D (sgan/trainer.py:452; lstm/modules.py:16-22: 62 learned + 2 zero tags).
-    hidden: 128, paper §IV-D (sgan/trainer.py:450; the discriminator's too, sgan.py:402, trainer.py:582).
+    hidden: 128, paper §IV-D (sgan/trainer.py:450; the discriminator's too, sgan.py:402, sgan/trainer.py:590-592).
     pool_dim: 256, paper §IV-D, doubled with pose (sgan/trainer.py:454).
     noise_dim: 16, sgan/trainer.py:506.
     noise_mix: "scene", one noise vector for every agent of a scene (sgan.py:214-215 draws one for
@@ -93,7 +93,7 @@ class GANConfig:
     k_train: 1 sample in the generator step, sgan/trainer.py:511 (its variety loss over k).
     adversarial_weight: 1.0, sgan/trainer.py:366-367 adds the adversarial loss unweighted.
     g_steps / d_steps: 1 and 1, sgan/trainer.py:492-495 (generator first, sgan/trainer.py:147-157).
-    d_hidden: 128, the discriminator's LSTM (sgan/trainer.py:580-582: --hidden-dim).
+    d_hidden: 128, the discriminator's LSTM (sgan/trainer.py:590-592: --hidden-dim).
     context_mlp: the released recipe's decoder-context MLP width (unused by "trajnetpp").
     g_clip: None, no gradient clipping in sgan/trainer.py:284-294.
     detach_pooled: False, the pooled hidden states keep their gradient (lstm/lstm.py:26).

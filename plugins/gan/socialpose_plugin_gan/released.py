@@ -1,6 +1,6 @@
 """Gupta et al.'s released Social-GAN generator (``recipe="sgan_released"``), at the paper's widths.
 
-agrimgupta92/sgan@691231e, sgan/models.py ``TrajectoryGenerator`` (377-546) as scripts/run_traj.sh
+agrimgupta92/sgan@691231e, sgan/models.py ``TrajectoryGenerator`` (354-546) as scripts/run_traj.sh
 runs it (``--pool_every_timestep 0``): an encoder LSTM over the embedded observed displacements
 (``Encoder``, 28-70: Linear embedding without activation, no input scale), the ``PoolHiddenNet``
 pooling once, over the final hidden states at the last observed positions (510-515), an MLP from
