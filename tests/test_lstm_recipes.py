@@ -176,15 +176,15 @@ def test_the_loss_is_trajnetpps_l2_of_the_primarys_displacements():
     with torch.no_grad():
         pred = model(batch)
         loss = model.backbone.loss(pred, batch)
-        # loss.py:93-135 × batch size (trainer.py:263): 100 · B · mean over (steps, primaries, xy)
+        # loss.py:93-135 × the batch size 8 (trainer.py:263, 325): 100 · 8 · mean over (steps, primaries, xy)
         traj = pred.traj[:, 0, 0]  # [B, T, 2]
         pred_disp = traj - torch.cat([batch.last_obs[:, 0, None], traj[:, :-1]], dim=1)
         fut = batch.fut_traj[:, 0]
         true_disp = fut - torch.cat([batch.last_obs[:, 0, None], fut[:, :-1]], dim=1)
-        expected = 100 * batch.B * ((pred_disp - true_disp) ** 2).mean()
+        expected = 100 * 8 * ((pred_disp - true_disp) ** 2).mean()
     torch.testing.assert_close(loss, expected)
     every = l2_loss(pred, batch, primary_only=False)
-    assert every > loss  # the neighbours' errors join with objective="all"
+    assert not torch.isclose(every, loss)  # the neighbours' errors join with objective="all"
 
 
 @pytest.mark.parametrize("name", FAMILY)

@@ -248,10 +248,14 @@ def _label(step: int, phase: int) -> float:
     return 0.7 + 0.5 * torch.rand((), generator=g).item()
 
 
+SGAN_BATCH = 32  # scripts/run_traj.sh:20
+
+
 def scene_variety_loss(prediction, batch) -> torch.Tensor:
     """Gupta's variety loss (scripts/train.py:412-435): per scene, the sample whose summed squared
     displacement error over the scene's agents and steps is smallest, divided by the scene's
-    (agent, step) count; summed over scenes."""
+    (agent, step) count; summed over its 32 scenes (ours: 32 × the mean over scenes, the same at
+    that batch size)."""
     last = batch.last_obs[:, :, None, None]
     traj = prediction.traj
     pred_disp = traj - torch.cat([last.expand(-1, -1, traj.shape[2], -1, -1), traj[:, :, :, :-1]], dim=3)
@@ -261,7 +265,9 @@ def scene_variety_loss(prediction, batch) -> torch.Tensor:
     known = (batch.fut_valid & prev_ok & agents[..., None]).float()  # [B, N, T]
     err = ((pred_disp - true_disp[:, :, None]) ** 2).sum(-1)  # [B, N, K, T]
     per_scene = (err * known[:, :, None]).sum(dim=(1, 3))  # [B, K]
-    return (per_scene.min(dim=-1).values / known.sum(dim=(1, 2)).clamp_min(1.0)).sum()
+    counted = known.sum(dim=(1, 2))
+    per_scene = per_scene.min(dim=-1).values / counted.clamp_min(1.0)
+    return SGAN_BATCH * per_scene.sum() / (counted > 0).sum().clamp_min(1)
 
 
 # Trajnet++'s SGAN trainer (sgan/trainer.py): Adam lr 1e-3 for both (:496-499) with weight decay

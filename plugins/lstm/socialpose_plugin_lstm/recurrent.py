@@ -44,9 +44,13 @@ from socialpose_core.features import Features, Prediction
 
 REFERENCE = "vita-epfl/trajnetplusplusbaselines@99a6e9d"
 OBJECTIVES = ("primary", "all")
-# Trajnet++'s L2Loss multiplies its mean by 100 (lstm/loss.py:103) and the trainer by the batch
-# size (lstm/trainer.py:263, sgan/trainer.py:392-399 sums per-scene losses): 100 × Σ_scenes mean.
+# Trajnet++'s L2Loss multiplies its mean by 100 (lstm/loss.py:103), and the LSTM trainer the
+# result by its batch size, 8 scenes (lstm/trainer.py:263, 325); the SGAN trainer sums per-scene
+# losses over its 8 scenes (sgan/trainer.py:392-399, 414). Ours: 100 × 8 × the mean over the
+# counted agents, the same at that batch size, and a mean, so that it does not grow with the
+# batch (the reference multiplies by the configured size even for a last, smaller batch).
 LOSS_MULTIPLIER = 100.0
+REFERENCE_BATCH = 8
 
 
 @attrs.define(eq=False)
@@ -314,22 +318,27 @@ def displacement_l2(traj: torch.Tensor, batch) -> tuple[torch.Tensor, torch.Tens
     return LOSS_MULTIPLIER * per_agent, steps > 0
 
 
+def _over_agents(per_agent, counted) -> torch.Tensor:
+    """``REFERENCE_BATCH`` × the mean of [B, N] per-agent losses over the counted agents."""
+    counted = counted.float()
+    return REFERENCE_BATCH * (per_agent * counted).sum() / counted.sum().clamp_min(1.0)
+
+
 def l2_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
-    """The LSTMs' MSE (paper §IV-D) as Trajnet++ computes it: Σ over the counted agents of their
-    displacement L2 (``displacement_l2``, most likely mode). With the primary alone and full
-    futures this is the reference's ``L2Loss(...) * batch_size`` (trainer.py:263)."""
+    """The LSTMs' MSE (paper §IV-D) as Trajnet++ computes it: the displacement L2
+    (``displacement_l2``, most likely mode) of the counted agents; with the primary alone, full
+    futures and 8 scenes, the reference's ``L2Loss(...) * batch_size`` (trainer.py:263)."""
     best = prediction.best_mode()[..., None]  # [B, N, 1]
     per_agent, has_future = displacement_l2(prediction.traj, batch)
-    counted = (counted_agents(prediction, batch, primary_only) & has_future).float()
-    return (per_agent.gather(2, best).squeeze(2) * counted).sum()
+    return _over_agents(per_agent.gather(2, best).squeeze(2), counted_agents(prediction, batch, primary_only) & has_future)
 
 
 def variety_l2_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
     """The GANs' variety loss as Trajnet++ computes it (sgan/trainer.py:371-400): per agent the
-    smallest displacement L2 over the K samples, summed over the counted agents."""
+    smallest displacement L2 over the K samples, over the counted agents (8 × their mean: the
+    reference's sum over its 8 scenes)."""
     per_agent, has_future = displacement_l2(prediction.traj, batch)
-    counted = (counted_agents(prediction, batch, primary_only) & has_future).float()
-    return (per_agent.min(dim=-1).values * counted).sum()
+    return _over_agents(per_agent.min(dim=-1).values, counted_agents(prediction, batch, primary_only) & has_future)
 
 
 def gaussian_nll_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
