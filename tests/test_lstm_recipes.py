@@ -67,6 +67,9 @@ def trajnetpp_rollout(model, batch, teacher: bool):
             if teacher:
                 o1, o2 = truth[t].clone(), truth[t + 1].clone()
                 o1[0], o2[0] = positions[-2][0], positions[-1][0]
+            elif t == 0:  # prediction_truth starts at observed[-1]; only the primary's is replaced
+                o1, o2 = obs[:, -1].clone(), positions[-1]
+                o1[0] = positions[-2][0]
             else:
                 o1, o2 = positions[-2], positions[-1]
             h, c, mu = step(dec.lstm, h, c, o1, o2)

@@ -15,9 +15,9 @@ Encoder and decoder are two LSTM cells that share one input embedding (lstm.py:7
 head (``Hidden2Normal``, lstm.py:89) predicts every displacement from the hidden state. The first
 future displacement comes from the encoder's last state (lstm.py:228-232); each decoder step then
 reads the displacement between the two latest positions (lstm.py:240-255). At the first decoder
-step the earlier of the two is the encoder's one-step prediction of the last observed position,
-``obs[T-2] + mu(h[T-2])`` (``positions[-2]``, lstm.py:242), not the observed position; we follow it
-(``encoder_prev``). The predicted positions that feed later steps are detached (lstm.py:242-250).
+step the earlier of the two is, for the primary, the encoder's one-step prediction of the last
+observed position, ``obs[T-2] + mu(h[T-2])`` (``positions[-2]``, lstm.py:242), and for the
+neighbours their last observed position; we follow it (``encoder_prev``). The predicted positions that feed later steps are detached (lstm.py:242-250).
 
 Teacher forcing (lstm.py:244-250, trainer.py:253-256): in training, the neighbours' true positions
 feed the decoder steps (their pooling and their own steps) while the primary (agent 0) is
@@ -183,18 +183,22 @@ class DisplacementHead(nn.Module):
 
 
 def encoder_prev(head_in_prev: torch.Tensor, head: DisplacementHead, batch) -> torch.Tensor:
-    """[A, 2]: where the first decoder step's displacement starts (Trajnet++'s ``positions[-2]``).
+    """[A, 2]: where each agent's first decoder displacement starts.
 
-    ``obs[T-2] + mu(h[T-2])``: the encoder's one-step prediction of the last observed position
-    (lstm.py:232, 242), where the encoder's step into T-2 ran; else (fewer than three observed
-    steps, or the agent was missing at T-3 or T-2, where the reference has NaN and drops the
-    agent) the last observed position. ``head_in_prev`` [A, d]: what the head read at T-2.
+    For the primary, Trajnet++'s ``positions[-2]``: ``obs[T-2] + mu(h[T-2])``, the encoder's
+    one-step prediction of the last observed position (lstm.py:232, 242-245), where the encoder's
+    step into T-2 ran; for the neighbours the last observed position (lstm.py:235-245: the first
+    pair of ``prediction_truth`` starts at ``observed[-1]`` with only the primaries replaced, in
+    training and at prediction alike; sgan.py:366-380 the same). With fewer than three observed
+    steps, or a primary missing at T-3 or T-2 (the reference has NaN there), the last observed
+    position too. ``head_in_prev`` [A, d]: what the head read at T-2.
     """
     last = batch.flat(batch.last_obs)
     if batch.obs_len < 3:
         return last
     mu = head(head_in_prev)[0]
-    ok = batch.flat(batch.obs_valid[:, :, -2] & batch.obs_valid[:, :, -3])[:, None]
+    primary = torch.arange(batch.N, device=last.device) == 0
+    ok = batch.flat(batch.obs_valid[:, :, -2] & batch.obs_valid[:, :, -3] & primary)[:, None]
     return torch.where(ok, batch.flat(batch.obs_traj[:, :, -2]) + mu, last).detach()
 
 
