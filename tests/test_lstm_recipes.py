@@ -13,7 +13,7 @@ from socialpose_core.backbone import NeighbourRule
 from socialpose_core.engine.trainer import make_batch
 from socialpose_core.plugins import get_manager
 from socialpose_core.scene import Scene, SceneMeta
-from socialpose_core.testing import TEST_PROTOCOL, build, smoke_config
+from socialpose_core.testing import TEST_PROTOCOL, build, random_scenes, smoke_config
 from socialpose_core.engine.trainer import make_model
 from socialpose_plugin_lstm.recurrent import InputEmbedding, l2_loss, lstm_step
 
@@ -211,3 +211,18 @@ def test_social_lstm_is_trajnetpps_readme_run_and_the_others_the_trainer_default
     for name in ("directional_lstm", "dir_social_lstm"):
         c = cls(name)().config
         assert (c.n, c.embedding_arch) == (12, "one_layer")
+
+
+def test_vanilla_pose_reaches_the_first_displacement_and_every_decoder_step():
+    model, config = build("vanilla_lstm", "3d")
+    d_pose = model.widths.pose
+    assert model.decoder.hidden2normal.linear.in_features == model.widths.traj + d_pose
+    assert model.decoder.lstm.input_size == config.backbone_config["embedding"] + d_pose
+    batch = make_batch(config, random_scenes(3, seed=5))
+    ok = model(batch).pred_valid
+    model.eval()
+    with torch.no_grad():
+        a = model(batch).traj[:, :, 0]
+        batch.obs_pose = batch.obs_pose + 0.3 * torch.randn_like(batch.obs_pose)
+        b = model(batch).traj[:, :, 0]
+    assert ((a[:, :, 0] - b[:, :, 0]).norm(dim=-1)[ok] > 1e-6).all()  # the first step already
