@@ -129,7 +129,8 @@ class SocialGANConfig(GANConfig):
     """``GANConfig`` plus the Social-GAN pooling and the recipe.
 
     recipe: "trajnetpp" (default) or "sgan_released" (Gupta's released configuration,
-        ``SGAN_RELEASED``: its values become this config's defaults; explicit values win).
+        ``SGAN_RELEASED``: its values become this config's defaults; explicit values win). The
+        released recipe's variety loss always covers every agent and picks one sample a scene.
     spatial_dim / vel_dim / mlp_dim: 32, 32, 128, Trajnet++'s ``HiddenStateMLPPooling``
         (non_gridbased_pooling.py:165; sgan/trainer.py:482-485, 566-568).
     pool_embedding / pool_mlp: 64 and 512, Gupta's ``PoolHiddenNet`` (sgan/models.py:170-200: the

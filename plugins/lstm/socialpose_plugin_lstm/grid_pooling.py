@@ -52,6 +52,7 @@ class GridPooling(nn.Module):
         self.own_pose = own_pose and d_pose > 0
         # social channels read [h ⊕ p]; the directional grid reads only the neighbour's pose
         encoded = hidden + d_pose if self.reads_hidden else d_pose
+        # named as Trajnet++'s (gridbased_pooling.py:62), as is ``embedding``: its weights map by name
         self.hidden_dim_encoding = nn.Linear(encoded, latent) if encoded > 0 else None
         self.channels = (2 if self.directional else 0) + (latent if self.hidden_dim_encoding is not None else 0)
         in_dim = n * n * self.channels + (d_pose if self.own_pose else 0)
