@@ -227,15 +227,16 @@ def test_grown_rows_keep_their_values_and_their_consumers_get_zero_columns():
     """Social-LSTM's pooling doubles 32 -> 64 with pose (smoke widths): new rows fresh, read with zero weight."""
     source, source_config = build("social_lstm", "none", seed=1)
     model, _ = build("social_lstm", "3d", seed=2)
-    fresh = model.state_dict()["interaction.embedding.0.weight"].clone()
+    fresh = model.state_dict()["interaction.embedding.2.weight"].clone()  # the grid embedding's output layer
     warm_start_model(model, source.state_dict(), source_config.to_dict())
     state = model.state_dict()
-    old = source.state_dict()["interaction.embedding.0.weight"]
-    new = state["interaction.embedding.0.weight"]
+    old = source.state_dict()["interaction.embedding.2.weight"]
+    new = state["interaction.embedding.2.weight"]
     assert new.shape[0] == 2 * old.shape[0]
     assert torch.equal(new[old.shape[0]:], fresh[old.shape[0]:])  # the new rows
-    consumer = state["sequence_encoder.step.input.embed.0.weight"]  # reads [v ⊕ pooled]
-    assert not consumer[:, 2 + old.shape[0]:].any()
+    embedded = source.state_dict()["sequence_encoder.lstm.weight_ih"].shape[1] - old.shape[0]
+    for consumer in ("sequence_encoder.lstm.weight_ih", "decoder.lstm.weight_ih"):  # read [e ⊕ pooled]
+        assert not state[consumer][:, embedded + old.shape[0]:].any()
 
 
 # -- what cannot be warm-started ---------------------------------------------------------------
