@@ -192,14 +192,15 @@ _FIELDS = {
 
 def check_pose_encoder(values: dict):
     """The pose-encoder settings of a config: known fields, their types and ranges."""
-    from socialpose_core.pose_encoder import POSE_ENCODER_KINDS, PoseEncoderConfig
+    from socialpose_core.pose_encoder import MISSING_FRAME_MODES, POSE_ENCODER_KINDS, PoseEncoderConfig
 
     known = {f.name for f in attrs.fields(PoseEncoderConfig)}
     unknown = sorted(set(values) - known)
     if unknown:
         raise ConfigError(f"config field 'pose_encoder': unknown setting {unknown[0]!r}; it has {', '.join(sorted(known))}")
     checks = {"kind": _string(POSE_ENCODER_KINDS), "d_pose": _integer(1), "layers": _integer(1),
-              "heads": _integer(1), "ff_mult": _integer(1), "dropout": _number(0)}
+              "heads": _integer(1), "ff_mult": _integer(1), "dropout": _number(0),
+              "missing_frame": _string(MISSING_FRAME_MODES)}
     for name, value in values.items():
         problem = checks[name](value)
         if not problem and name == "dropout" and value >= 1:
