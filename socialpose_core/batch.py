@@ -92,13 +92,23 @@ class Batch:
     def obs_traj_original(self) -> torch.Tensor:
         return self.obs_traj @ self.rotation[:, None] + self.origin[:, None, None]
 
-    def to(self, device) -> "Batch":
-        changes = {
-            f.name: getattr(self, f.name).to(device)
-            for f in attrs.fields(Batch)
-            if isinstance(getattr(self, f.name), torch.Tensor)
-        }
-        return attrs.evolve(self, **changes)
+    def to(self, device=None, dtype: Optional[torch.dtype] = None, non_blocking: bool = False) -> "Batch":
+        """The batch on ``device``, its floating fields cast to ``dtype`` (masks, classes and seeds
+        keep theirs); ``non_blocking`` copies from pinned memory asynchronously."""
+
+        def move(x: torch.Tensor) -> torch.Tensor:
+            cast = dtype if dtype is not None and x.is_floating_point() else None
+            return x.to(device=device, dtype=cast, non_blocking=non_blocking)
+
+        return attrs.evolve(self, **{name: move(x) for name, x in self._tensors().items()})
+
+    def pin_memory(self) -> "Batch":
+        """The batch in page-locked host memory, so ``to(cuda, non_blocking=True)`` overlaps."""
+        return attrs.evolve(self, **{name: x.pin_memory() for name, x in self._tensors().items()})
+
+    def _tensors(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in attrs.fields(Batch)
+                if isinstance(getattr(self, f.name), torch.Tensor)}
 
     def select(self, index) -> "Batch":
         """The sub-batch of the scenes at ``index`` (a list or slice of scene positions)."""
@@ -188,10 +198,10 @@ def collate(
         before = max(obs - 2, 0)  # one observed step: no heading (obs - 2 would wrap to the future)
         heading = traj_t[:, 0, obs - 1] - traj_t[:, 0, before]
         moving = valid_t[:, 0, before] & (heading.norm(dim=-1) > 1e-6)
-        angle = torch.where(moving, torch.atan2(heading[:, 1], heading[:, 0]), torch.zeros(b))
+        angle = torch.where(moving, torch.atan2(heading[:, 1], heading[:, 0]), torch.zeros_like(heading[:, 0]))
         rotation = rotation_matrix(-angle)  # turns the heading onto +x
     else:
-        rotation = torch.eye(2).expand(b, 2, 2).clone()
+        rotation = torch.eye(2, dtype=traj_t.dtype).expand(b, 2, 2).clone()
     norm = (traj_t - origin[:, None, None]) @ rotation.transpose(-1, -2)[:, None]
     norm = torch.where(valid_t[..., None], norm, torch.zeros_like(norm))
 
@@ -240,8 +250,9 @@ def augment_rotation(batch: Batch, generator: Optional[torch.Generator] = None) 
 
     The batch's ``rotation`` is updated so ``Prediction.to_original`` still maps back exactly.
     """
-    angle = torch.rand(batch.B, generator=generator) * (2 * math.pi)
-    q = rotation_matrix(angle).to(batch.obs_traj.dtype)
+    where = generator.device if generator is not None else batch.device  # the draws stay those of the seed
+    angle = torch.rand(batch.B, generator=generator, dtype=torch.float32, device=where) * (2 * math.pi)
+    q = rotation_matrix(angle).to(device=batch.device, dtype=batch.obs_traj.dtype)
     qt = q.transpose(-1, -2)[:, None]
     changes = dict(
         obs_traj=torch.where(batch.obs_valid[..., None], batch.obs_traj @ qt, batch.obs_traj),

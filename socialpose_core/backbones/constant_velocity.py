@@ -22,7 +22,7 @@ class ExtrapolationDecoder(nn.Module):
         traj = batch.flat(batch.last_obs)[:, None] + steps[None, :, None] * vel[:, None]
         traj = batch.unflat(traj)[:, :, None]  # [B, N, 1, T_pred, 2]
         valid = batch.agent_valid & batch.obs_valid[:, :, -1]
-        return Prediction(traj=traj, mode_logits=torch.zeros(batch.B, batch.N, 1), pred_valid=valid)
+        return Prediction(traj=traj, mode_logits=vel.new_zeros(batch.B, batch.N, 1), pred_valid=valid)
 
 
 class ConstantVelocity(Backbone):

@@ -98,28 +98,29 @@ def fill_unobserved(pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     return pos.gather(-2, index[..., None].expand_as(pos))
 
 
-def resample_matrix(src: int, dst: int, device=None) -> torch.Tensor:
+def resample_matrix(src: int, dst: int, device=None, dtype=torch.float32) -> torch.Tensor:
     """[dst, src] linear interpolation over time, first and last steps aligned (identity if equal)."""
     if src == dst:
-        return torch.eye(src, device=device)
+        return torch.eye(src, device=device, dtype=dtype)
     if dst == 1:
-        m = torch.zeros(1, src, device=device)
+        m = torch.zeros(1, src, device=device, dtype=dtype)
         m[0, -1] = 1.0
         return m
-    at = torch.linspace(0, src - 1, dst, device=device)
+    at = torch.linspace(0, src - 1, dst, device=device, dtype=dtype)
     lo = at.floor().long().clamp(max=src - 1)
     hi = (lo + 1).clamp(max=src - 1)
     w = at - lo
-    m = torch.zeros(dst, src, device=device)
-    m[torch.arange(dst), lo] += 1 - w
-    m[torch.arange(dst), hi] += w
+    m = torch.zeros(dst, src, device=device, dtype=dtype)
+    rows = torch.arange(dst, device=device)
+    m[rows, lo] += 1 - w
+    m[rows, hi] += w
     return m
 
 
-def dct_matrix(n: int, device=None) -> torch.Tensor:
+def dct_matrix(n: int, device=None, dtype=torch.float32) -> torch.Tensor:
     """[n, n] orthonormal DCT-II; its inverse is its transpose."""
-    k = torch.arange(n, dtype=torch.float32, device=device)[:, None]
-    i = torch.arange(n, dtype=torch.float32, device=device)[None]
+    k = torch.arange(n, dtype=dtype, device=device)[:, None]
+    i = torch.arange(n, dtype=dtype, device=device)[None]
     m = torch.cos(math.pi * (i + 0.5) * k / n) * math.sqrt(2.0 / n)
     m[0] = m[0] / math.sqrt(2.0)
     return m
@@ -151,7 +152,7 @@ def centroid(x: torch.Tensor, agents: torch.Tensor) -> torch.Tensor:
 def observed_positions(batch, length: int) -> torch.Tensor:
     """[B, N, length, 2]: observed positions, gaps filled, resampled to ``length`` steps."""
     pos = fill_unobserved(batch.obs_traj, batch.obs_valid)
-    return time_map(resample_matrix(batch.obs_len, length, pos.device), pos)
+    return time_map(resample_matrix(batch.obs_len, length, pos.device, pos.dtype), pos)
 
 
 def velocities(pos: torch.Tensor) -> torch.Tensor:
@@ -295,7 +296,7 @@ class EquivariantInteraction(nn.Module):
         agents = batch.agent_valid & batch.obs_valid.any(-1)  # [B, N]
         pos = observed_positions(batch, self.obs_len)  # [B, N, L, 2]
         center = centroid(pos, agents)
-        dct = dct_matrix(self.obs_len, pos.device)
+        dct = dct_matrix(self.obs_len, pos.device, pos.dtype)
         x = time_map(dct, pos - center)
         vel = time_map(dct, velocities(pos))
         x_mean = centroid(x, agents)
@@ -329,8 +330,8 @@ class PredictionHeads(nn.Module):
         if not isinstance(features, EqFeatures):
             raise TypeError("eqmotion's heads read EqFeatures (the equivariant state of its interaction encoder)")
         h, x, vel, agents = batch.unflat(features.final), features.coords, features.vel, features.agents
-        idct = dct_matrix(self.pred_len, x.device).T
-        to_protocol = resample_matrix(self.pred_len, batch.pred_len, x.device) @ idct  # [T_pred, L_out]
+        idct = dct_matrix(self.pred_len, x.device, x.dtype).T
+        to_protocol = resample_matrix(self.pred_len, batch.pred_len, x.device, x.dtype) @ idct  # [T_pred, L_out]
         last = Features.from_steps(batch.flat(batch.obs_traj), batch.flat(batch.obs_valid)).final
         last = batch.unflat(last)  # [B, N, 2]
         futures, scores = [], []
@@ -344,7 +345,7 @@ class PredictionHeads(nn.Module):
                 reach = (time_map(idct, coeff) + features.center - last[:, :, None]).norm(dim=-1)  # invariant
                 scores.append(self.score(torch.cat([hk, reach], dim=-1)).squeeze(-1))
         traj = torch.stack(futures, dim=2)  # [B, N, K, T_pred, 2]
-        logits = torch.stack(scores, dim=-1) if scores else torch.zeros(batch.B, batch.N, 1, device=traj.device)
+        logits = torch.stack(scores, dim=-1) if scores else traj.new_zeros(batch.B, batch.N, 1)
         valid = batch.agent_valid & batch.obs_valid[:, :, -1]
         return Prediction(traj=traj, mode_logits=logits, pred_valid=valid)
 

@@ -236,7 +236,7 @@ class VelocityDecoder(nn.Module):
                 positions = start[:, None] + (steps[:, 1:, :2] * scale).cumsum(dim=1)
         traj = batch.unflat(positions)[:, :, None]  # [B, N, 1, T_pred, 2]
         valid = batch.agent_valid & batch.obs_valid[:, :, -1]
-        return Prediction(traj=traj, mode_logits=torch.zeros(batch.B, batch.N, 1, device=traj.device), pred_valid=valid)
+        return Prediction(traj=traj, mode_logits=traj.new_zeros(batch.B, batch.N, 1), pred_valid=valid)
 
 
 class TrajectoryTransformer(Backbone):

@@ -176,7 +176,7 @@ class SocialTransmotionModel(nn.Module):
         """Training only: drop tokens at random (the paper's masking strategy)."""
         if not self.training or ratio <= 0:
             return mask
-        keep = torch.rand(shape or mask.shape, device=mask.device) >= ratio
+        keep = torch.rand(shape or mask.shape, device=mask.device, dtype=torch.float32) >= ratio
         return mask & keep
 
     def forward(self, batch) -> Prediction:
