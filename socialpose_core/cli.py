@@ -147,15 +147,26 @@ def _launched(ctx, nproc: int) -> bool:
 
 
 @contextlib.contextmanager
-def _process_group():
-    """Join torchrun's (or --nproc's) process group for the command, when there is one."""
+def _process_group(runtime=None):
+    """Join torchrun's (or --nproc's) process group for the command, when there is one (nccl when
+    the runtime computes on CUDA, gloo on the CPU)."""
     from socialpose_core.engine import distributed
 
-    distributed.init_from_env()
+    distributed.init_from_env(None if runtime is None else runtime.device.type)
     try:
         yield distributed.is_main()
     finally:
         distributed.shutdown()
+
+
+@contextlib.contextmanager
+def _runtime(device, precision):
+    """The command computes on --device at --precision (engine/device.py); a device this machine
+    lacks is a user error (one line, exit 2)."""
+    from socialpose_core.engine import device as devices
+
+    with devices.use(devices.make_runtime(device, precision)) as runtime:
+        yield runtime
 
 
 def _check_pose(pose):
@@ -188,6 +199,9 @@ _DATA_OPT = typer.Option(None, "--data-opt", help="dataset option key=value (rep
 _BUDGET = typer.Option("small", "--budget", help="smoke (seconds), tiny (~1 min), small (minutes), paper")
 _NPROC = typer.Option(1, "--nproc", help="data-parallel processes on this machine (torch.distributed); "
                       "under torchrun leave it at 1")
+_DEVICE = typer.Option("auto", "--device", help="auto (CUDA when available), cpu, cuda or cuda:N")
+_PRECISION = typer.Option("32", "--precision", help="32, bf16 (autocast; CPU or CUDA) or fp16 (CUDA, with a "
+                          "gradient scaler); the loss and the weights stay float32")
 _CHECKPOINT_EVERY = typer.Option(None, "--checkpoint-every", help="optimiser steps between rolling checkpoints "
                                  "(also at each epoch's end; default 200)")
 
@@ -206,16 +220,19 @@ _RESUME = typer.Option(False, help="continue the run in --name (without --name: 
                                    "wrote last, e.g. a killed -2 run) from its last intact checkpoint")
 
 
-def _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides, **kwargs):
+def _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides, device="auto",
+                      precision="32", **kwargs):
     """What run and train share: the checks, the --nproc launch, compare() and the results table."""
     from socialpose_core.datasets import parse_options
+    from socialpose_core.engine import device as devices
     from socialpose_core.engine.run import compare
 
     _check_pose(pose)
+    devices.make_runtime(device, precision)  # a device this machine lacks fails here, before any rank starts
     if _launched(ctx, nproc):
         return
     console = _console()
-    with _process_group() as main:
+    with _runtime(device, precision) as runtime, _process_group(runtime) as main:
         result = compare(plugin, pose=pose, data=data, data_options=parse_options(data_opt), budget=budget, name=name,
                          root=out, resume=resume, say=console.print, progress=_progress_factory(console),
                          **kwargs, **overrides)
@@ -244,11 +261,14 @@ def run(
     resume: bool = _RESUME,
     checkpoint_every: Optional[int] = _CHECKPOINT_EVERY,
     nproc: int = _NPROC,
+    device: str = _DEVICE,
+    precision: str = _PRECISION,
 ):
     """Train a backbone with pose and without, test both on the same scenes and print the gain."""
     with user_errors():
         overrides = _overrides(pose_encoder, fusion, joints, epochs, max_steps, lr, batch_size, seed, checkpoint_every)
-        _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides)
+        _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides,
+                          device=device, precision=precision)
 
 
 @app.command()
@@ -273,6 +293,8 @@ def train(
     init_from: Optional[Path] = typer.Option(None, help="a trajectory-only checkpoint of the same backbone to start a pose model from"),
     checkpoint_every: Optional[int] = _CHECKPOINT_EVERY,
     nproc: int = _NPROC,
+    device: str = _DEVICE,
+    precision: str = _PRECISION,
 ):
     """Train one model (no trajectory-only comparison) and evaluate it on the test split.
 
@@ -282,7 +304,8 @@ def train(
     with user_errors():
         overrides = _overrides(pose_encoder, fusion, joints, epochs, max_steps, lr, batch_size, seed, checkpoint_every)
         _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides,
-                          baseline=False, init_from=str(init_from) if init_from else None)
+                          baseline=False, init_from=str(init_from) if init_from else None, device=device,
+                          precision=precision)
 
 
 def _load_checkpoint(path):
@@ -318,12 +341,15 @@ def evaluate(
     data_opt: Optional[List[str]] = _DATA_OPT,
     split: str = typer.Option("test", help="train, val or test"),
     out: Optional[Path] = typer.Option(None, help="write the metrics as JSON here"),
+    device: str = _DEVICE,
+    precision: str = _PRECISION,
 ):
     """Evaluate a checkpoint; with its own data and split this reproduces the run's metrics.json."""
-    with user_errors():
+    with user_errors(), _runtime(device, precision) as runtime:
         from socialpose_core.engine.evaluate import evaluate as run_evaluation
 
         ck, config, model = _load_checkpoint(checkpoint)
+        model = model.to(runtime.device)
         config, scenes = _scenes_for(config, data, data_opt, split)
         metrics = run_evaluation(model, config, scenes)
         text = json.dumps(metrics, indent=2, sort_keys=True)
@@ -339,23 +365,27 @@ def predict(
     data_opt: Optional[List[str]] = _DATA_OPT,
     split: str = typer.Option("test", help="train, val or test"),
     out: Path = typer.Option(Path("predictions.ndjson"), help="one JSON object per scene"),
+    device: str = _DEVICE,
+    precision: str = _PRECISION,
 ):
     """Write predictions (original frame, every predicted agent, every mode with its probability)."""
-    with user_errors():
+    with user_errors(), _runtime(device, precision) as runtime:
         import torch
 
         from socialpose_core.engine.evaluate import predict_batches
 
         _, config, model = _load_checkpoint(checkpoint)
+        model = model.to(runtime.device)
         config, scenes = _scenes_for(config, data, data_opt, split)
         count = 0
         with open(out, "w") as f:
             for batch, pred in predict_batches(model, config, scenes):
-                probs = torch.softmax(pred.mode_logits, -1)
+                probs = torch.softmax(pred.mode_logits, -1).cpu()  # one copy per batch, not one per agent
+                traj, valid = pred.traj.cpu(), pred.pred_valid.cpu()
                 for b, meta in enumerate(batch.meta):
                     agents = [
-                        {"agent": n, "modes": pred.traj[b, n].tolist(), "probabilities": probs[b, n].tolist()}
-                        for n in range(batch.N) if pred.pred_valid[b, n]
+                        {"agent": n, "modes": traj[b, n].tolist(), "probabilities": probs[b, n].tolist()}
+                        for n in range(batch.N) if valid[b, n]
                     ]
                     f.write(json.dumps({"scene_id": meta.scene_id, "dataset": meta.dataset, "agents": agents}) + "\n")
                     count += 1

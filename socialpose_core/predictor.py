@@ -128,27 +128,43 @@ class Predictor:
     primary-only model, the re-rooted scenes) per forward pass.
     """
 
-    def __init__(self, model, config, protocol: Protocol, batch_size: int = 256, device="cpu", name: str = ""):
+    def __init__(self, model, config, protocol: Protocol, batch_size: int = 256, device=None, name: str = ""):
         from socialpose_core.plugins import get_manager
 
         if (protocol.obs_len, protocol.pred_len) != (config.obs_len, config.pred_len):
             raise SceneError(f"predictor: protocol {protocol.describe()} differs from the model's "
                              f"{config.obs_len} + {config.pred_len} steps")
-        self.model = model.to(device).eval()
+        from socialpose_core.engine import device as devices
+
+        # None: the runtime's device (the CPU unless a command's --device says otherwise); a string
+        # may be auto, cpu, cuda or cuda:N (a DeviceError where this machine lacks it)
+        self.device = devices.current().device if device is None else (
+            devices.resolve_device(device) if isinstance(device, str) else torch.device(device))
+        self.model = model.to(self.device).eval()
         self.config = config
         self.protocol = protocol
         self.batch_size = int(batch_size)
-        self.device = torch.device(device)
         self.name = name or _label(config)
         self.path: Optional[Path] = None
         self.primary_only = get_manager().backbone(config.backbone).has("primary_only")
 
+    def _autocast(self):
+        """The runtime's autocast (--precision) when it computes on this predictor's device type."""
+        import contextlib
+
+        from socialpose_core.engine import device as devices
+
+        runtime = devices.current()
+        return runtime.autocast() if runtime.device.type == self.device.type else contextlib.nullcontext()
+
     @classmethod
-    def from_checkpoint(cls, path, fps: Optional[float] = None, batch_size: int = 256, device="cpu") -> "Predictor":
+    def from_checkpoint(cls, path, fps: Optional[float] = None, batch_size: int = 256, device=None) -> "Predictor":
         """Load a checkpoint file, or a model folder (its best checkpoint).
 
         ``fps`` is the frame rate the model was trained at; it is read from the checkpoint's
         config (its dataset's protocol) and needs passing only for data no reader describes.
+        ``device``: auto, cpu, cuda, cuda:N or a torch.device (None: the runtime's, the CPU by
+        default); the float32 weights load onto it whatever device trained them.
         """
         from socialpose_core.engine.checkpoint import Checkpoint, CheckpointError, resolve_checkpoint_path
 
@@ -219,7 +235,9 @@ class Predictor:
             for start in range(0, len(jobs), self.batch_size):
                 chunk = jobs[start:start + self.batch_size]
                 batch = make_batch(self.config, [j[1] for j in chunk]).to(self.device)
-                pred = self.model(batch).to_original(batch)
+                with self._autocast():
+                    pred = self.model(batch)
+                pred = pred.to_original(batch)
                 traj = pred.traj.float().cpu().numpy()
                 probs = torch.softmax(pred.mode_logits.float(), -1).cpu().numpy()
                 ok = (pred.pred_valid & batch.agent_valid & batch.obs_valid[:, :, -1]).cpu().numpy()

@@ -271,8 +271,12 @@ def check_backbone_config(cls, values: dict, max_width: Optional[int] = None):
         raise ConfigError(f"config field 'backbone_config': {exc}") from None
 
 
-def resolve_config(backbone_cls, pose: str = "none", budget: str = "small", **overrides) -> TrainConfig:
-    """A TrainConfig from a backbone's defaults, the budget's caps and explicit overrides."""
+def resolve_config(backbone_cls, pose: str = "none", budget: str = "small", gpu: Optional[bool] = None,
+                   **overrides) -> TrainConfig:
+    """A TrainConfig from a backbone's defaults, the budget's caps and explicit overrides.
+
+    ``gpu`` (default: whether the runtime computes on CUDA, ``engine/device.py``) picks the
+    backbone's ``gpu_batch_size`` where it declares one; an explicit ``batch_size`` still wins."""
     if pose not in POSE_KINDS:
         raise ConfigError(f"--pose {pose!r}: expected one of {', '.join(POSE_KINDS)}")
     try:
@@ -280,16 +284,21 @@ def resolve_config(backbone_cls, pose: str = "none", budget: str = "small", **ov
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     d = backbone_cls.train_defaults
+    if gpu is None:
+        from socialpose_core.engine.device import current
+
+        gpu = current().on_cuda
+    batch_size = d.gpu_batch_size if gpu and d.gpu_batch_size else d.batch_size
     values = dict(
         backbone=backbone_cls.name, pose=pose, budget=budget,
-        epochs=d.epochs, lr=d.lr, lr_step=d.lr_step, lr_gamma=d.lr_gamma, batch_size=d.batch_size,
+        epochs=d.epochs, lr=d.lr, lr_step=d.lr_step, lr_gamma=d.lr_gamma, batch_size=batch_size,
         weight_decay=d.weight_decay, grad_clip=d.grad_clip,
         max_steps=b.max_steps, max_train=b.max_train, max_val=b.max_val, max_test=b.max_test,
     )
     if b.shrink:
         values["backbone_config"] = dict(backbone_cls.smoke_config)
         values["pose_encoder"] = dict(SMOKE_POSE_ENCODER)
-        values["batch_size"] = min(d.batch_size, 8)
+        values["batch_size"] = min(batch_size, 8)
         values["eval_batch_size"] = 8
     for key, value in overrides.items():
         if value is None:

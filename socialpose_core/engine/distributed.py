@@ -90,10 +90,12 @@ def _env_int(name: str, default: Optional[int] = None) -> int:
         raise DistributedError(f"distributed run: {name}={value!r} is not an integer") from None
 
 
-def init_from_env() -> Optional[Context]:
+def init_from_env(device_type: Optional[str] = None) -> Optional[Context]:
     """Join the process group that torchrun's (or ``launch``'s) environment describes.
 
-    Returns None when ``WORLD_SIZE`` is unset or 1: the run is a single process.
+    The backend: ``SOCIALPOSE_DIST_BACKEND`` if set, else nccl when the run computes on CUDA
+    (``device_type``; None: whenever CUDA is available), else gloo. Returns None when
+    ``WORLD_SIZE`` is unset or 1: the run is a single process.
     """
     import torch
     import torch.distributed as dist
@@ -110,7 +112,8 @@ def init_from_env() -> Optional[Context]:
             raise DistributedError(f"distributed run: the environment variable {name} is not set")
     if not 0 <= rank < world:
         raise DistributedError(f"distributed run: RANK={rank} is outside 0..{world - 1} (WORLD_SIZE={world})")
-    backend = os.environ.get("SOCIALPOSE_DIST_BACKEND") or ("nccl" if torch.cuda.is_available() else "gloo")
+    on_cuda = torch.cuda.is_available() if device_type is None else device_type == "cuda"
+    backend = os.environ.get("SOCIALPOSE_DIST_BACKEND") or ("nccl" if on_cuda else "gloo")
     if backend not in ("gloo", "nccl"):
         raise DistributedError(f"SOCIALPOSE_DIST_BACKEND={backend!r}: expected gloo or nccl")
     if backend == "nccl":
@@ -193,17 +196,18 @@ def on_main(fn: Callable[[], T], ctx: Optional[Context]) -> T:
     return value
 
 
-def loss_weight(batch, prediction=None) -> float:
+def loss_weight(batch, prediction=None, primary_only: bool = False) -> float:
     """A rank's share of a global-batch mean: its known future steps of predicted agents.
 
     Exactly the normaliser of the core's masked losses (``mse_loss``, ``best_of_k_loss``). For a
     loss normalised otherwise, ranks are weighted by this count all the same; the average is then
     exact whenever the two counts are proportional (e.g. fully observed futures).
     """
-    mask = batch.fut_valid & batch.agent_valid[..., None]
-    if prediction is not None:
-        mask = mask & prediction.pred_valid[..., None]
-    return float(mask.sum())
+    if prediction is None:
+        return float((batch.fut_valid & batch.agent_valid[..., None]).sum())
+    from socialpose_core.losses import loss_mask
+
+    return float(loss_mask(batch, prediction, primary_only).sum())
 
 
 class GradientSync:

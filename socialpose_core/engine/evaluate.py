@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
+import attrs
 import torch
 
 from socialpose_core.engine.trainer import TrainingError, iterate_batches
@@ -11,11 +13,23 @@ from socialpose_core.scene import AGENT_CLASSES, TRAJ_TYPES
 
 
 def predict_batches(model, config, scenes):
-    """Yield (batch, original-frame prediction) over ``scenes`` in order, in eval mode."""
+    """Yield (batch, original-frame prediction) over ``scenes`` in order, in eval mode.
+
+    Batches go where the model is (``device.model_device``) and the forward runs under the
+    runtime's autocast when the model is on the runtime's device; the prediction is float32."""
+    from socialpose_core.engine import device as devices
+
+    runtime = devices.current()
+    where = devices.model_device(model)
+    here = attrs.evolve(runtime, device=where)
+    autocast = here.autocast if where.type == runtime.device.type else contextlib.nullcontext
     model.eval()
     with torch.no_grad():
         for batch in iterate_batches(config, scenes):
-            prediction = model(batch)
+            batch = here.batch(batch)
+            with autocast():
+                prediction = model(batch)
+            prediction = devices.as_float32(prediction)
             bad = ~torch.isfinite(prediction.traj).all(dim=(2, 3, 4)) & prediction.pred_valid
             if bad.any():
                 b = int(bad.any(dim=1).nonzero()[0])
@@ -30,7 +44,7 @@ def per_scene_metrics(model, config, scenes, metrics: dict) -> tuple[dict[str, t
     for batch, prediction in predict_batches(model, config, scenes):
         modes = prediction.num_modes
         for name, fn in metrics.items():
-            values[name].append(fn(prediction, batch).detach().double())
+            values[name].append(fn(prediction, batch).detach().double().cpu())
     return {name: torch.cat(v) if v else torch.zeros(0, dtype=torch.float64) for name, v in values.items()}, modes
 
 
@@ -60,6 +74,9 @@ def evaluate(model, config, scenes, metrics: dict | None = None) -> dict:
         from socialpose_core.plugins import get_manager
 
         metrics = get_manager().metrics
+        backbone = getattr(model, "backbone", None)
+        if backbone is not None and backbone.has("primary_only"):  # no predicted neighbours to collide with
+            metrics = {name: fn for name, fn in metrics.items() if name != "col_i"}
     values, modes = per_scene_metrics(model, config, scenes, metrics)
     return summarise(values, scenes, modes)
 

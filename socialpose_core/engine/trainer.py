@@ -7,6 +7,11 @@ uninterrupted one would.
 Distributed (``engine/distributed.py``): under an initialised process group every rank walks the
 same global batches and trains on its slice of each; gradients are averaged after every backward
 pass; validation is sharded; only rank 0 writes checkpoints.
+
+Device and precision (``engine/device.py``): the model and each batch live on the runtime's
+device, the forward runs under its autocast and the loss is computed in float32 outside it (fp16
+scales it with a GradScaler). On a GPU the loss reaches the host (progress, NaN check, the
+ranks' mean) every ``sync_every`` steps and before each checkpoint, not after every step.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import attrs
 import torch
 
 from socialpose_core.batch import augment_rotation, collate
+from socialpose_core.backbone import Backbone
+from socialpose_core.engine import device as devices
 from socialpose_core.engine import distributed
 from socialpose_core.engine.checkpoint import (BEST, Checkpoint, latest_checkpoint, rolling_paths, save_checkpoint,
                                                save_rolling)
@@ -232,13 +239,19 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
     from socialpose_core.engine.evaluate import per_scene_metrics
 
     dist = distributed.current()
+    runtime = devices.current()
     release_freed_memory()
     main = dist is None or dist.is_main
     out_dir = Path(out_dir)
     ckdir = out_dir / "checkpoints"
     config = resolve_layout(config, scenes["train"])
-    model = make_model(config)
+    model = make_model(config).to(runtime.device)
     backbone = model.backbone
+    own_step = type(backbone).training_step is not Backbone.training_step
+    if own_step and runtime.precision == "fp16":
+        raise devices.DeviceError(f"--precision fp16: {config.backbone} takes its own optimiser steps, which a "
+                                  "gradient scaler cannot reach; use bf16 or 32")
+    scaler = runtime.scaler()
     params = [p for p in model.parameters() if p.requires_grad]
     optimizers, schedulers = make_optimizers(model, config)
     train_scenes = scenes["train"]
@@ -296,6 +309,28 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
             state["best_val"] = value
             save("best")
 
+    pending = {"loss": None, "weight": None, "bad": None, "logs": None}  # the steps since the last host read
+
+    def read_losses():
+        """The loss of the last step on the host (the ranks' weighted mean), after a NaN check of
+        every step since the last read; None when no step is pending."""
+        if pending["loss"] is None:
+            return pending["logs"]
+        loss, bad = pending["loss"], pending["bad"]
+        if sync is not None:
+            loss_sum, weight, bad_count = distributed.all_reduce_sum(
+                [float(loss) * pending["weight"], pending["weight"], float(bad)], dist)
+            loss_value = loss_sum / weight if weight else 0.0
+            bad = bad_count > 0
+        else:
+            loss_value, bad = float(loss), bool(bad)
+        pending.update(loss=None, bad=None)
+        if bad or not math.isfinite(loss_value):
+            raise TrainingError(f"the loss of {config.backbone} became {loss_value if not math.isfinite(loss_value) else 'nan'} "
+                                f"at or before step {state['step'] - 1}; lower the learning rate or check the data")
+        pending["logs"] = {"loss": loss_value}
+        return pending["logs"]
+
     while state["step"] < total:
         order = torch.randperm(len(train_scenes), generator=_generator(config.seed, state["epoch"])).tolist()
         for b in range(state["batch"], per_epoch):
@@ -308,42 +343,57 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
             batch = apply_pose_corruption(batch, config)  # noisy-pose training; unchanged without pose_corruption
             if config.augment_rotation:
                 batch = augment_rotation(batch, _generator(config.seed, state["step"], 1))
+            batch = runtime.batch(batch)
             torch.manual_seed(hash((config.seed, state["step"], 2)) & 0x7FFFFFFF)
             model.train()
             if sync is not None:
                 sync.weight = 0.0 if empty else distributed.loss_weight(batch)
-            logs = backbone.training_step(model, batch, optimizers, state["step"])
-            if logs is not None and sync is not None:
-                logs = _average_logs(logs, sync.weight, dist)
+            logs = None
+            if own_step:
+                with runtime.autocast():
+                    logs = backbone.training_step(model, batch, optimizers, state["step"])
+                if logs is not None and sync is not None:
+                    logs = _average_logs(logs, sync.weight, dist)
             if logs is None:
-                prediction = model(batch)
-                loss = backbone.loss(prediction, batch)
+                with runtime.autocast():
+                    prediction = model(batch)
+                prediction = devices.as_float32(prediction)
+                loss = backbone.loss(prediction, batch).float()  # float32, outside autocast
                 if sync is not None:
-                    sync.weight = 0.0 if empty else distributed.loss_weight(batch, prediction)
-                    loss_sum, weight = distributed.all_reduce_sum([loss.item() * sync.weight, sync.weight], dist)
-                    loss_value = loss_sum / weight if weight else 0.0
-                else:
-                    loss_value = loss.item()
-                if not math.isfinite(loss_value):
-                    raise TrainingError(f"the loss of {config.backbone} became {loss_value} at step {state['step']}; "
-                                        "lower the learning rate or check the data")
+                    sync.weight = 0.0 if empty else distributed.loss_weight(batch, prediction, backbone.has("primary_only"))
                 for o in optimizers:
                     o.zero_grad(set_to_none=True)
-                loss.backward()
+                (scaler.scale(loss) if scaler is not None else loss).backward()
+                if scaler is not None:
+                    for o in optimizers:
+                        scaler.unscale_(o)
                 if config.grad_clip:
                     torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
                 for o in optimizers:
-                    o.step()
-                logs = {"loss": loss_value}
+                    if scaler is not None:
+                        scaler.step(o)
+                    else:
+                        o.step()
+                if scaler is not None:
+                    scaler.update()
+                finite = torch.isfinite(loss.detach())
+                pending["bad"] = ~finite if pending["bad"] is None else pending["bad"] | ~finite
+                pending["loss"], pending["weight"] = loss.detach(), (sync.weight if sync is not None else 1.0)
+            else:
+                pending["logs"] = logs
             state["step"] += 1
             state["batch"] = b + 1
-            if progress and main:
-                progress(state["step"], total, logs)
-            if state["step"] % config.checkpoint_every == 0 and state["batch"] < per_epoch:
+            checkpointing = state["step"] % config.checkpoint_every == 0 and state["batch"] < per_epoch
+            if state["step"] % runtime.sync_every == 0 or state["step"] >= total or checkpointing:
+                logs = read_losses()
+                if progress and main:
+                    progress(state["step"], total, logs)
+            if checkpointing:
                 save("last")
         if state["batch"] >= per_epoch:
             state["epoch"] += 1
             state["batch"] = 0
+            read_losses()  # no checkpoint of a run whose loss is already NaN
             for s in schedulers:
                 s.step()
             validate()

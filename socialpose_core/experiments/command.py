@@ -24,11 +24,13 @@ def experiment(
     out: Path = typer.Option(Path("runs/experiments"), help="reports go to OUT/NAME/, trained models to OUT/_models/"),
     seed: int = typer.Option(0, help="seed of data sampling, initialisation, shuffling and pose corruption"),
     retrain: bool = typer.Option(False, help="train every model again instead of loading it from OUT/_models/"),
+    device: str = typer.Option("auto", "--device", help="auto (CUDA when available), cpu, cuda or cuda:N"),
+    precision: str = typer.Option("32", "--precision", help="32, bf16 or fp16 (CUDA); the loss stays float32"),
 ):
     """Run one of the paper's experiments; writes report.md, results.json and figures to OUT/NAME/."""
-    from socialpose_core.cli import user_errors
+    from socialpose_core.cli import _runtime, user_errors
 
-    with user_errors():
+    with user_errors(), _runtime(device, precision):
         from socialpose_core.datasets import parse_options
         from socialpose_core.experiments import run_experiment
 

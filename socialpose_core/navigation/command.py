@@ -193,12 +193,14 @@ def navigate(
                                                    "oracle (the true futures)"),
     replan_every: int = typer.Option(1, help="simulation steps (0.25 s) between predictor calls"),
     pred_gain: float = typer.Option(1.0, help="weight of the repulsion from predicted positions"),
+    device: str = typer.Option("auto", "--device", help="where the predictors run: auto, cpu, cuda or cuda:N"),
+    precision: str = typer.Option("32", "--precision", help="32, bf16 or fp16 (CUDA) autocast of the predictors"),
 ):
     """Robot crowd navigation (paper §IV-K): a social-force robot without prediction, with a
     trajectory-only predictor and with a pose predictor; prints the paper's table."""
-    from socialpose_core.cli import user_errors
+    from socialpose_core.cli import _runtime, user_errors
 
-    with user_errors():
+    with user_errors(), _runtime(device, precision):
         import attrs
 
         from socialpose_core.engine.config import ConfigError
