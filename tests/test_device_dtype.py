@@ -19,15 +19,8 @@ from socialpose_core.testing import build, random_scenes, training_step
 BACKBONES = sorted(get_manager().backbones)
 POSES = ["none", "3d"]
 
-# Known failures in files this change does not own (plugins/lstm), strict so a fix shows up:
-KNOWN = {
-    ("autocast", "social_lstm"): "grid_pooling.py:140 embedding_bag gets bf16 per_sample_weights beside a "
-                                 "float32 table under autocast (needs values.to(table.dtype))",
-    ("float64", "vanilla_lstm"): "vanilla.py:61 makes mode_logits with torch.zeros(..., device=) in float32 "
-                                 "(needs traj.new_zeros)",
-    ("factory", "vanilla_lstm"): "vanilla.py:61 torch.zeros without dtype=",
-}
-
+# Known failures in the backbones (strict: a fix shows up as an unexpected pass); none at present.
+KNOWN: dict = {}
 
 
 def cases(check: str) -> list:

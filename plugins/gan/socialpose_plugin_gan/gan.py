@@ -160,7 +160,7 @@ class DirectionalGANConfig(GANConfig):
 def agent_noise(batch, shape: tuple, salt: int, per_agent: bool = True) -> torch.Tensor:
     """[A, *shape] standard normal noise from the scene's seed; ``per_agent``: each agent its own
     (seeded by its index in the scene), else one draw a scene shared by its agents."""
-    seeds = batch.scene_seed if batch.scene_seed is not None else torch.zeros(batch.B, dtype=torch.int64)
+    seeds = batch.scene_seed if batch.scene_seed is not None else torch.zeros(batch.B, dtype=torch.int64, device=batch.device)
     seeds = seeds.to(batch.device)
     if not per_agent:
         z = scene_normal(seeds, shape, salt)

@@ -138,7 +138,7 @@ class GridPooling(nn.Module):
         offsets = torch.cumsum(per_agent, 0) - per_agent  # an agent with no counted pair: an empty bag, 0
         grid_dim = cells * self.channels
         table, own = self._weights(first.weight, grid_dim)
-        out = F.embedding_bag(columns, table, offsets, per_sample_weights=values.reshape(-1), mode="sum")
+        out = F.embedding_bag(columns, table, offsets, per_sample_weights=values.reshape(-1).to(table.dtype), mode="sum")  # bf16 under autocast
         out = out.view(b, n_agents, -1) + first.bias
         if self.own_pose:
             out = out + states[..., self.hidden:] @ own

@@ -90,7 +90,7 @@ class DisplacementDecoder(nn.Module):
         traj, _, _ = decode_steps(step, head, head(fused), encoder_prev(features.per_step[:, -2], head, batch),
                                   batch.flat(batch.last_obs), valid, batch.pred_len)
         traj = batch.unflat(traj)[:, :, None]  # [B, N, 1, T, 2]
-        return Prediction(traj=traj, mode_logits=torch.zeros(batch.B, batch.N, 1, device=traj.device), pred_valid=valid)
+        return Prediction(traj=traj, mode_logits=traj.new_zeros(batch.B, batch.N, 1), pred_valid=valid)
 
 
 # Trajnet++'s LSTM trainer (lstm/trainer.py): Adam lr 1e-3 (:326, :497) with weight decay 1e-4
