@@ -235,6 +235,14 @@ class Backbone:
 
         return mse_loss(prediction, batch)
 
+    def loss_weight(self, prediction, batch):
+        """The count ``loss`` divides its summed error by (a scalar tensor): a data-parallel rank's
+        share of the global-batch mean. Default: the known future steps of predicted agents, the
+        normaliser of ``mse_loss`` and ``best_of_k_loss``; override it with a loss normalised otherwise."""
+        from socialpose_core.losses import loss_mask
+
+        return loss_mask(batch, prediction).sum()
+
     def configure_optimizers(self, model, lr: float, weight_decay: float):
         """Return a list of torch optimizers, or None for one Adam over all parameters."""
         return None

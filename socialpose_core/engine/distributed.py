@@ -196,18 +196,22 @@ def on_main(fn: Callable[[], T], ctx: Optional[Context]) -> T:
     return value
 
 
-def loss_weight(batch, prediction=None, primary_only: bool = False) -> float:
-    """A rank's share of a global-batch mean: its known future steps of predicted agents.
+def loss_weight(batch, prediction=None, backbone=None) -> float:
+    """A rank's share of a global-batch mean: the count its loss is normalised by.
 
-    Exactly the normaliser of the core's masked losses (``mse_loss``, ``best_of_k_loss``). For a
-    loss normalised otherwise, ranks are weighted by this count all the same; the average is then
-    exact whenever the two counts are proportional (e.g. fully observed futures).
+    With ``backbone``: ``backbone.loss_weight(prediction, batch)``, the exact normaliser of its
+    loss (primary-only and per-agent losses included). Without: the known future steps of
+    predicted agents, the normaliser of the core's masked losses (``mse_loss``,
+    ``best_of_k_loss``); before the forward (no ``prediction``) the same over every real agent,
+    exact for a loss normalised otherwise only when the counts are proportional.
     """
     if prediction is None:
         return float((batch.fut_valid & batch.agent_valid[..., None]).sum())
+    if backbone is not None:  # the backbone's own normaliser (e.g. primary-only, per-agent losses)
+        return float(backbone.loss_weight(prediction, batch))
     from socialpose_core.losses import loss_mask
 
-    return float(loss_mask(batch, prediction, primary_only).sum())
+    return float(loss_mask(batch, prediction).sum())
 
 
 class GradientSync:

@@ -360,7 +360,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
                 prediction = devices.as_float32(prediction)
                 loss = backbone.loss(prediction, batch).float()  # float32, outside autocast
                 if sync is not None:
-                    sync.weight = 0.0 if empty else distributed.loss_weight(batch, prediction, backbone.has("primary_only"))
+                    sync.weight = 0.0 if empty else distributed.loss_weight(batch, prediction, backbone)
                 for o in optimizers:
                     o.zero_grad(set_to_none=True)
                 (scaler.scale(loss) if scaler is not None else loss).backward()

@@ -314,12 +314,25 @@ def displacement_l2(traj: torch.Tensor, batch) -> tuple[torch.Tensor, torch.Tens
     last = batch.last_obs[:, :, None, None]
     pred_disp = traj - torch.cat([last.expand(-1, -1, traj.shape[2], -1, -1), traj[:, :, :, :-1]], dim=3)
     true_disp = batch.fut_traj - torch.cat([batch.last_obs[:, :, None], batch.fut_traj[:, :, :-1]], dim=2)
-    prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
-    known = (batch.fut_valid & prev_ok).float()  # [B, N, T]
+    known = known_displacements(batch).float()  # [B, N, T]
     err = ((pred_disp - true_disp[:, :, None]) ** 2).mean(-1)  # [B, N, K, T]
     steps = known.sum(-1)  # [B, N]
     per_agent = (err * known[:, :, None]).sum(-1) / steps.clamp_min(1.0)[..., None]
     return LOSS_MULTIPLIER * per_agent, steps > 0
+
+
+def known_displacements(batch) -> torch.Tensor:
+    """[B, N, T_pred] bool: future steps whose displacement is known (both ends observed)."""
+    prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
+    return batch.fut_valid & prev_ok
+
+
+def recurrent_loss_weight(prediction, batch, primary_only: bool, nll: bool = False) -> torch.Tensor:
+    """The normaliser of ``l2_loss`` / ``variety_l2_loss`` (counted agents with a known
+    displacement) or, with ``nll``, of ``gaussian_nll_loss`` (their known steps): a
+    data-parallel rank's share (``Backbone.loss_weight``)."""
+    known = known_displacements(batch) & counted_agents(prediction, batch, primary_only)[..., None]
+    return known.sum() if nll else known.any(-1).sum()
 
 
 def _over_agents(per_agent, counted) -> torch.Tensor:

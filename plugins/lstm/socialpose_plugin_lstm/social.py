@@ -21,7 +21,8 @@ from attrs import validators
 
 from socialpose_core.backbone import Backbone, NeighbourRule
 from socialpose_plugin_lstm.grid_pooling import EMBEDDING_ARCHS, GridPooling
-from socialpose_plugin_lstm.recurrent import OBJECTIVES, PooledDecoder, PooledEncoder, gaussian_nll_loss, l2_loss
+from socialpose_plugin_lstm.recurrent import (OBJECTIVES, PooledDecoder, PooledEncoder, gaussian_nll_loss, l2_loss,
+                                             recurrent_loss_weight)
 from socialpose_plugin_lstm.vanilla import TRAJNETPP_LSTM_SCHEDULE
 
 LOSSES = ("mse", "nll")
@@ -109,6 +110,9 @@ class GridLSTM(Backbone):
 
     def neighbour_rule(self) -> NeighbourRule:
         return NeighbourRule(within_m=self.config.neighbours_within_m)
+
+    def loss_weight(self, prediction, batch):
+        return recurrent_loss_weight(prediction, batch, self.config.objective == "primary", self.config.loss == "nll")
 
     def loss(self, prediction, batch):
         primary_only = self.config.objective == "primary"

@@ -22,6 +22,7 @@ from socialpose_core.backbone import Backbone, NeighbourRule, TrainDefaults
 from socialpose_core.features import Prediction
 from socialpose_plugin_lstm.recurrent import (
     OBJECTIVES,
+    recurrent_loss_weight,
     DisplacementHead,
     PooledEncoder,
     decode_steps,
@@ -121,6 +122,9 @@ class VanillaLSTM(Backbone):
 
     def neighbour_rule(self) -> NeighbourRule:
         return NeighbourRule(within_m=self.config.neighbours_within_m)
+
+    def loss_weight(self, prediction, batch):
+        return recurrent_loss_weight(prediction, batch, self.config.objective == "primary")
 
     def loss(self, prediction, batch):
         return l2_loss(prediction, batch, primary_only=self.config.objective == "primary")
