@@ -238,9 +238,13 @@ class Backbone:
     def loss_weight(self, prediction, batch):
         """The count ``loss`` divides its summed error by (a scalar tensor): a data-parallel rank's
         share of the global-batch mean. Default: the known future steps of predicted agents, the
-        normaliser of ``mse_loss`` and ``best_of_k_loss``; override it with a loss normalised otherwise."""
+        normaliser of ``mse_loss`` and ``best_of_k_loss``; override it with a loss normalised otherwise.
+        ``prediction`` is None before a backbone's own ``training_step`` (the engine has none yet):
+        the default then counts every real agent's known future steps."""
         from socialpose_core.losses import loss_mask
 
+        if prediction is None:
+            return (batch.fut_valid & batch.agent_valid[..., None]).sum()
         return loss_mask(batch, prediction).sum()
 
     def configure_optimizers(self, model, lr: float, weight_decay: float):

@@ -205,10 +205,10 @@ def loss_weight(batch, prediction=None, backbone=None) -> float:
     ``best_of_k_loss``); before the forward (no ``prediction``) the same over every real agent,
     exact for a loss normalised otherwise only when the counts are proportional.
     """
-    if prediction is None:
-        return float((batch.fut_valid & batch.agent_valid[..., None]).sum())
     if backbone is not None:  # the backbone's own normaliser (e.g. primary-only, per-agent losses)
         return float(backbone.loss_weight(prediction, batch))
+    if prediction is None:
+        return float((batch.fut_valid & batch.agent_valid[..., None]).sum())
     from socialpose_core.losses import loss_mask
 
     return float(loss_mask(batch, prediction).sum())

@@ -50,6 +50,7 @@ from socialpose_plugin_lstm.recurrent import (
     lstm_step,
     share_embedding,
     shared,
+    recurrent_loss_weight,
     variety_l2_loss,
 )
 
@@ -236,6 +237,13 @@ def _check_finite(loss, which: str, name: str, step: int):
                             "lower the learning rate or check the data")
 
 
+@attrs.frozen
+class _Valid:
+    """What ``recurrent_loss_weight`` reads of a prediction: the agents it predicts."""
+
+    pred_valid: torch.Tensor
+
+
 def _bce(logits, target, weight):
     loss = F.binary_cross_entropy_with_logits(logits, torch.full_like(logits, float(target)), reduction="none")
     return (loss * weight).sum() / weight.sum().clamp_min(1.0)
@@ -328,6 +336,16 @@ class GAN(Backbone):
 
     def neighbour_rule(self) -> NeighbourRule:
         return NeighbourRule(within_m=self.config.neighbours_within_m)
+
+    def loss_weight(self, prediction, batch):
+        """The variety loss's normaliser (Trajnet++'s: counted agents with a known displacement; the
+        discriminator's weight counts the same primaries); before ``training_step`` (prediction
+        None) the agents the generator predicts, those seen at the last observed step."""
+        if self.released:
+            return super().loss_weight(prediction, batch)
+        if prediction is None:
+            prediction = _Valid(batch.agent_valid & batch.obs_valid[:, :, -1])
+        return recurrent_loss_weight(prediction, batch, self.config.objective == "primary")
 
     def loss(self, prediction, batch):
         """The variety loss (what the generator minimises besides the adversarial term)."""
