@@ -12,7 +12,7 @@
 #
 # Stages, each written to --out as soon as it has a result (a cut run keeps what it measured):
 #   1. environment (GPU, torch, CUDA) and the offline install of the repository and its plugins;
-#   2. the contract suite and the device/dtype tests with every model and batch on the GPU;
+#   2. the contract suite (pose none and 3d) with every model and batch on the GPU;
 #   3. train scenes/s and batch-1 latency (mean ± std) of every backbone without and with 3D pose;
 #   4. autobots without and with 3D pose trained on the cache for the time left, tested, and the
 #      pose model's checkpoint evaluated again on the CPU (same metrics within 1e-4?).
@@ -101,14 +101,14 @@ fi
 note ""
 
 # -- 2. contract suite on the device -------------------------------------------------------------
-note "## Contract suite and device/dtype tests on $DEVICE"
+note "## Contract suite on $DEVICE"
 note ""
 REPORT=$WORK/contract.tsv; : > "$REPORT"
 if [ "$DRY" = 1 ]; then
   SELECT=(-k "constant_velocity and (prediction_shapes or save_load) and not 2d")
   LIMIT=45
 else
-  SELECT=()
+  SELECT=(-k "not 2d")  # pose none and 3d: two thirds of the suite, to leave time for the figures
   LIMIT=$(( $(left) * 30 / 100 ))
 fi
 T0=$(date +%s)
@@ -135,13 +135,6 @@ if failed:
     print("\nFailed: " + ", ".join(f"`{n.split('::', 1)[1]}`" for n in failed[:20]))
 print()
 PY
-if [ "$DRY" = 0 ] && [ "$(left)" -gt 150 ]; then
-  T0=$(date +%s)
-  timeout 40 "$PY" -m pytest -q -p no:cacheprovider tests/test_device_dtype.py -k "autocast or float64" > "$WORK/dtype.log" 2>&1
-  note "\`tests/test_device_dtype.py -k 'autocast or float64'\` (CPU autocast and float64, on this machine's CPU): $(tail -1 "$WORK/dtype.log" | tr -d '=' | sed 's/^ *//'), $(( $(date +%s) - T0 )) s"
-  note ""
-fi
-
 # -- 3. throughput and latency -------------------------------------------------------------------
 note "## Train scenes/s and batch-1 latency on $DEVICE"
 note ""

@@ -29,7 +29,7 @@ def test_cpu_dry_run_writes_every_section(tmp_path):
                          capture_output=True, text=True, env=env, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     text = report.read_text()
-    for heading in ("# Device check", "## Contract suite", "## Train scenes/s and batch-1 latency",
+    for heading in ("# Device check", "## Contract suite on cpu", "## Train scenes/s and batch-1 latency",
                     "## AutoBots without and with 3D pose"):
         assert heading in text, heading
     assert "| constant_velocity | 4 | 0 | 0 |" in text  # the contract tests it selects passed on the device

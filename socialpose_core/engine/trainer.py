@@ -347,7 +347,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
             torch.manual_seed(hash((config.seed, state["step"], 2)) & 0x7FFFFFFF)
             model.train()
             if sync is not None:
-                sync.weight = 0.0 if empty else distributed.loss_weight(batch, None, backbone)
+                sync.weight = 0.0 if empty else distributed.loss_weight(batch, None, backbone if own_step else None)
             logs = None
             if own_step:
                 with runtime.autocast():
