@@ -58,6 +58,9 @@ class TrainDefaults:
     epochs: int = 50
     weight_decay: float = 0.0
     grad_clip: Optional[float] = 1.0
+    # the batch on a CUDA device (``--device cuda``) where it differs from ``batch_size``; None: the
+    # recipe's batch_size there too. ``--batch-size`` overrides both; budgets count optimiser steps.
+    gpu_batch_size: Optional[int] = None
 
 
 @attrs.frozen
@@ -231,6 +234,18 @@ class Backbone:
         from socialpose_core.losses import mse_loss
 
         return mse_loss(prediction, batch)
+
+    def loss_weight(self, prediction, batch):
+        """The count ``loss`` divides its summed error by (a scalar tensor): a data-parallel rank's
+        share of the global-batch mean. Default: the known future steps of predicted agents, the
+        normaliser of ``mse_loss`` and ``best_of_k_loss``; override it with a loss normalised otherwise.
+        ``prediction`` is None before a backbone's own ``training_step`` (the engine has none yet):
+        the default then counts every real agent's known future steps."""
+        from socialpose_core.losses import loss_mask
+
+        if prediction is None:
+            return (batch.fut_valid & batch.agent_valid[..., None]).sum()
+        return loss_mask(batch, prediction).sum()
 
     def configure_optimizers(self, model, lr: float, weight_decay: float):
         """Return a list of torch optimizers, or None for one Adam over all parameters."""

@@ -50,6 +50,7 @@ from socialpose_plugin_lstm.recurrent import (
     lstm_step,
     share_embedding,
     shared,
+    recurrent_loss_weight,
     variety_l2_loss,
 )
 
@@ -160,7 +161,7 @@ class DirectionalGANConfig(GANConfig):
 def agent_noise(batch, shape: tuple, salt: int, per_agent: bool = True) -> torch.Tensor:
     """[A, *shape] standard normal noise from the scene's seed; ``per_agent``: each agent its own
     (seeded by its index in the scene), else one draw a scene shared by its agents."""
-    seeds = batch.scene_seed if batch.scene_seed is not None else torch.zeros(batch.B, dtype=torch.int64)
+    seeds = batch.scene_seed if batch.scene_seed is not None else torch.zeros(batch.B, dtype=torch.int64, device=batch.device)
     seeds = seeds.to(batch.device)
     if not per_agent:
         z = scene_normal(seeds, shape, salt)
@@ -234,6 +235,13 @@ def _check_finite(loss, which: str, name: str, step: int):
 
         raise TrainingError(f"the {which} loss of {name} became {loss.item()} at step {step}; "
                             "lower the learning rate or check the data")
+
+
+@attrs.frozen
+class _Valid:
+    """What ``recurrent_loss_weight`` reads of a prediction: the agents it predicts."""
+
+    pred_valid: torch.Tensor
 
 
 def _bce(logits, target, weight):
@@ -328,6 +336,16 @@ class GAN(Backbone):
 
     def neighbour_rule(self) -> NeighbourRule:
         return NeighbourRule(within_m=self.config.neighbours_within_m)
+
+    def loss_weight(self, prediction, batch):
+        """The variety loss's normaliser (Trajnet++'s: counted agents with a known displacement; the
+        discriminator's weight counts the same primaries); before ``training_step`` (prediction
+        None) the agents the generator predicts, those seen at the last observed step."""
+        if self.released:
+            return super().loss_weight(prediction, batch)
+        if prediction is None:
+            prediction = _Valid(batch.agent_valid & batch.obs_valid[:, :, -1])
+        return recurrent_loss_weight(prediction, batch, self.config.objective == "primary")
 
     def loss(self, prediction, batch):
         """The variety loss (what the generator minimises besides the adversarial term)."""

@@ -22,6 +22,7 @@ from socialpose_core.backbone import Backbone, NeighbourRule, TrainDefaults
 from socialpose_core.features import Prediction
 from socialpose_plugin_lstm.recurrent import (
     OBJECTIVES,
+    recurrent_loss_weight,
     DisplacementHead,
     PooledEncoder,
     decode_steps,
@@ -90,7 +91,7 @@ class DisplacementDecoder(nn.Module):
         traj, _, _ = decode_steps(step, head, head(fused), encoder_prev(features.per_step[:, -2], head, batch),
                                   batch.flat(batch.last_obs), valid, batch.pred_len)
         traj = batch.unflat(traj)[:, :, None]  # [B, N, 1, T, 2]
-        return Prediction(traj=traj, mode_logits=torch.zeros(batch.B, batch.N, 1, device=traj.device), pred_valid=valid)
+        return Prediction(traj=traj, mode_logits=traj.new_zeros(batch.B, batch.N, 1), pred_valid=valid)
 
 
 # Trajnet++'s LSTM trainer (lstm/trainer.py): Adam lr 1e-3 (:326, :497) with weight decay 1e-4
@@ -121,6 +122,9 @@ class VanillaLSTM(Backbone):
 
     def neighbour_rule(self) -> NeighbourRule:
         return NeighbourRule(within_m=self.config.neighbours_within_m)
+
+    def loss_weight(self, prediction, batch):
+        return recurrent_loss_weight(prediction, batch, self.config.objective == "primary")
 
     def loss(self, prediction, batch):
         return l2_loss(prediction, batch, primary_only=self.config.objective == "primary")
