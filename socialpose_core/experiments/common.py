@@ -205,7 +205,10 @@ class Context:
         what = f"{display(config.backbone)} ({POSE_TEXT[config.pose]})"
         if done.is_file() and not self.retrain:
             info = json.loads(done.read_text())
+            from socialpose_core.engine import device as devices
+
             resolved, model = Checkpoint(folder / "checkpoints" / BEST).build_model()
+            model = model.to(devices.current().device)  # trained ones are on the run's device already
             trained = Trained(label, model, resolved, info["steps"], info["seconds"], True, folder)
             self.say(f"[{self.name}] {label}: {what} from the cache ({folder.name})")
         else:
