@@ -91,7 +91,35 @@ def test_bad_rows_and_bad_pickles(root):
     k.write_bytes(restricted_pickle.dumps(kps))
     with pytest.raises(DataError, match=r"key '36_1': keypoints of shape \[15, 3\]; expected \[17, 3\]"):
         actev.load(str(root), {"skip_bad": "false", "frame_step": "12"})
-    # a pickle that names code is refused, naming the file and the global
+    # a pickle that names code is refused as bad input: one DataError line naming the file and the
+    # global (not a RestrictedPickleError the CLI does not know), and skip_bad skips it
     k.write_bytes(b"cos\nsystem\n(S'echo pwned'\ntR.")
-    with pytest.raises(restricted_pickle.RestrictedPickleError, match=r"VIRAT_S_000001\.p: refused global os\.system"):
-        actev.load(str(root), {"skip_bad": "true"})
+    with pytest.raises(DataError, match=r"VIRAT_S_000001\.p: refused global os\.system") as exc:
+        actev.load(str(root), {"frame_step": "12"})
+    assert "\n" not in str(exc.value)
+    ds = actev.load(str(root), {"skip_bad": "true"})
+    assert "1 x unreadable keypoint pickle" in ds.description and ds.val and ds.train and ds.test
+    assert not any(s.joint_valid2d.any() for s in ds.val)  # that video's keypoints are missing, its tracks kept
+
+
+def test_empty_and_binary_trajectory_files(root):
+    f = root / "virat_2.5fps_resized_allfeature" / "train" / f"{VIDEO['train']}.txt"
+    f.write_text("")
+    with pytest.raises(DataError, match=r"VIRAT_S_000000\.txt: empty file"):
+        actev.load(str(root), {})
+    f.write_bytes(b"12 1 3.0 4.0\n\xff\xfe\x00junk\n")
+    with pytest.raises(DataError, match=r"VIRAT_S_000000\.txt:2: byte 0xff at column 1 is not UTF-8"):
+        actev.load(str(root), {})
+
+
+def test_values_beyond_float32_and_huge_ids(root):
+    f = root / "virat_2.5fps_resized_allfeature" / "train" / f"{VIDEO['train']}.txt"
+    lines = f.read_text().splitlines()
+    lines[2] = "60\t1\t1e300\t500.0"  # finite in float64, inf in a float32 scene
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"VIRAT_S_000000\.txt:3: X is 1e300; expected finite"):
+        actev.load(str(root), {})
+    lines[2] = "60\t1e20\t108.0\t500.0"  # not exact as an int64 id
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"VIRAT_S_000000\.txt:3: frame_num 60, person_id 1e20; expected integers"):
+        actev.load(str(root), {})

@@ -129,3 +129,55 @@ def test_real_bandai_2_turns():
     v = np.diff(tr.positions[0], axis=0)
     heading = np.unwrap(np.arctan2(v[::15, 1], v[::15, 0]))
     assert heading[-1] - heading[0] > np.radians(30)  # a left turn is counter-clockwise seen from above (z up)
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("limit", "-1", "limit=-1: expected an integer >= 1"),  # was: the last clip silently dropped
+    ("limit", "0", "limit=0: expected an integer >= 1"),
+    ("scale", "nan", "scale=nan: expected a finite number > 0"),  # was: "no clip long enough"
+    ("scale", "-0.01", "scale=-0.01: expected a finite number > 0"),
+    ("fps", "inf", "fps=inf: expected a finite number > 0 and <= 1000"),  # was: ZeroDivisionError
+    ("fps", "0", "fps=0: expected a finite number > 0"),
+    ("obs", "0", "obs=0: expected an integer >= 1"),
+    ("stride", "0", "stride=0: expected an integer >= 1"),
+    ("seed", "-1", "seed=-1: expected an integer >= 0"),
+    ("split", "inf,1,1", "split=inf,1,1: expected three shares"),
+])
+def test_option_values_refused(tmp_path, key, value, expected):
+    for i in range(3):
+        write_bandai(tmp_path / "clips" / f"c{i}.bvh", frames=120)
+    with pytest.raises(DataError, match=f"--data-opt {expected}"):
+        bvh.load(str(tmp_path / "clips"), {key: value})
+
+
+@pytest.mark.parametrize("frame_time", ["1e300", "1e-320", "0", "nan"])
+def test_frame_time_out_of_range(tmp_path, frame_time):
+    # 1e300 s per frame made the resampling grid absurd (ValueError: Maximum allowed size exceeded)
+    f = write_bandai(tmp_path / "c.bvh", frames=120)
+    f.write_text(f.read_text().replace("Frame Time:\t0.0333333", f"Frame Time: {frame_time}"))
+    line = f.read_text().splitlines().index(f"Frame Time: {frame_time}") + 1
+    with pytest.raises(DataError, match=rf"c\.bvh:{line}: Frame Time {frame_time}; expected seconds per frame "
+                                        r"between 0.0001 and 10") as exc:
+        bvh.load(str(f), {})
+    assert str(exc.value).count("c.bvh") == 1  # the place once, not 'c.bvh: c.bvh:134: ...'
+
+
+def test_values_beyond_float32_bom_and_line_breaks(tmp_path):
+    f = write_bandai(tmp_path / "a" / "c.bvh", frames=120)
+    clean = bvh.load(str(f), {})
+    lines = f.read_text().splitlines()
+    motion = lines.index("MOTION")
+    lines[motion + 5] = lines[motion + 5].replace("0 0 0 0 0 0 ", "0 0 1e300 0 0 0 ", 1)  # finite, not in float32
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=rf"c\.bvh:{motion + 6}: joint positions beyond float32 range"):
+        bvh.load(str(f), {})
+    # a UTF-8 BOM and CRLF / CR line breaks are the same file
+    g = write_bandai(tmp_path / "b" / "c.bvh", frames=120)
+    g.write_bytes(b"\xef\xbb\xbf" + g.read_bytes().replace(b"\n", b"\r\n"))
+    same = bvh.load(str(g), {})
+    assert [s.meta.scene_id for s in same.train] == [s.meta.scene_id for s in clean.train]
+    np.testing.assert_array_equal(same.train[0].traj, clean.train[0].traj)
+    # a binary file: the line of the first byte that is not UTF-8
+    g.write_bytes(b"HIERARCHY\nROOT x\n\xff\xfe\n")
+    with pytest.raises(DataError, match=r"c\.bvh:3: byte 0xff at column 1 is not UTF-8 text"):
+        bvh.load(str(g), {})

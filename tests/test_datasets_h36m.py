@@ -149,3 +149,43 @@ def test_official_cdf_positions(tmp_path):
     np.testing.assert_allclose(ds.test[0].traj[0], expect, atol=1e-3)
     assert ds.test[0].pose3d.shape == (1, 21, 17, 3)
     assert cdflib is not None
+
+
+def _three_subjects(root):
+    for s in ("S1", "S11", "S9"):
+        write_txt(root / s / "walking_1.txt", walk())
+
+
+def test_empty_file_is_an_error_not_a_smaller_split(tmp_path):
+    # an empty file used to vanish: the test split shrank with no word
+    _three_subjects(tmp_path)
+    clean = h36m.load(str(tmp_path), {})
+    (tmp_path / "S9" / "walking_2.txt").write_text("\n\n")
+    with pytest.raises(DataError, match=r"S9/walking_2\.txt: empty file; expected one line of 99"):
+        h36m.load(str(tmp_path), {})
+    skipped = h36m.load(str(tmp_path), {"skip_bad": "true"})
+    assert "1 x empty file" in skipped.description and len(skipped.test) == len(clean.test)
+
+
+def test_binary_file_names_the_line(tmp_path):
+    _three_subjects(tmp_path)
+    (tmp_path / "S9" / "walking_2.txt").write_bytes(b"1,2\n" + bytes(range(256)))  # was: UnicodeDecodeError
+    with pytest.raises(DataError, match=r"S9/walking_2\.txt:3: byte 0x80 at column 118 is not UTF-8 text"):
+        h36m.load(str(tmp_path), {})
+
+
+def test_values_beyond_float32_and_bom(tmp_path):
+    _three_subjects(tmp_path)
+    clean = h36m.load(str(tmp_path), {})
+    f = tmp_path / "S1" / "walking_1.txt"
+    lines = f.read_text().splitlines()
+    lines[7] = "1e300," + lines[7].split(",", 1)[1]
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"walking_1\.txt:8: column 1 is 1e300; expected 99 finite numbers"):
+        h36m.load(str(tmp_path), {})
+    write_txt(f, walk())
+    f.write_bytes(b"\xef\xbb\xbf" + f.read_bytes())  # a BOM: the same data
+    same = h36m.load(str(tmp_path), {})
+    np.testing.assert_array_equal(same.train[0].traj, clean.train[0].traj)
+    with pytest.raises(DataError, match="stride=0: expected an integer >= 1"):
+        h36m.load(str(tmp_path), {"stride": "0"})

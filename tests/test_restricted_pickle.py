@@ -54,3 +54,70 @@ def test_refuses_reduce_through_numpy_object_arrays():
 def test_garbage_is_a_clear_error():
     with pytest.raises(rp.RestrictedPickleError, match="bad.p: not a readable data pickle"):
         rp.loads(b"\x80\x02not a pickle", source="bad.p")
+
+
+def _mutations(data: bytes, count: int, seed: int):
+    import random
+
+    rng = random.Random(seed)
+    for _ in range(count):
+        b = bytearray(data)
+        for _ in range(rng.randint(1, 4)):
+            i = rng.randrange(len(b))
+            op = rng.random()
+            if op < 0.5:
+                b[i] = rng.randrange(256)
+            elif op < 0.75:
+                del b[i]
+            else:
+                b.insert(i, rng.randrange(256))
+        yield bytes(b)
+
+
+def test_mutated_array_pickles_are_errors_never_crashes():
+    # numpy's own __setstate__ trusts its input: before the stand-ins, some of these mutations
+    # crashed the interpreter (segmentation fault) or raised SystemError / RuntimeError
+    data = {"36_1": np.ones((17, 3)), "48_2": np.zeros((17, 3), np.float32), "n": np.int64(3)}
+    for protocol in (0, 2, 5):
+        for b in _mutations(rp.dumps(data, protocol=protocol), 300, protocol):
+            try:
+                rp.loads(b, source="m.p", encoding="latin1")
+            except rp.RestrictedPickleError as exc:
+                assert str(exc).startswith("m.p: ")
+
+
+def test_plain_data_arrays_only():
+    import pickle
+
+    # an array state whose bytes do not match its shape, an object array, a structured dtype
+    class Fake:
+        def __init__(self, state):
+            self.state = state
+
+        def __reduce__(self):
+            return np.ndarray.__reduce__(np.zeros(0))[0], (np.ndarray, (0,), b"b"), self.state
+
+    short = pickle.dumps(Fake((1, (1000,), np.dtype("f8"), False, b"\0" * 8)), protocol=2)
+    with pytest.raises(rp.RestrictedPickleError, match=r"shape \[1000\] and dtype float64 with 8 bytes; it needs 8000"):
+        rp.loads(short, source="s.p")
+    with pytest.raises(rp.RestrictedPickleError, match="dtype 'O8'; only bool, integer, float"):
+        rp.loads(rp.dumps(np.array([1, "x"], dtype=object)), source="o.p")
+    with pytest.raises(rp.RestrictedPickleError, match="sub-arrays or fields"):
+        rp.loads(rp.dumps(np.zeros(2, dtype=[("a", "f4")])), source="r.p")
+
+
+def test_sizes_and_memo_indices_do_not_allocate():
+    # bytes(10**12) would allocate a terabyte; a memo index of 680825748 made the C unpickler
+    # grow its memo to 5 GB (20 s for a 1 kB file)
+    with pytest.raises(rp.RestrictedPickleError, match=r"bytes\(1000000000000\): a size"):
+        rp.loads(b"c__builtin__\nbytes\n(I1000000000000\ntR.", source="b.p")
+    with pytest.raises(rp.RestrictedPickleError, match="refused global builtins.range"):
+        rp.loads(b"cbuiltins\nrange\n(I10000000000\ntR.", source="r.p")
+    import time
+
+    start = time.perf_counter()
+    try:
+        rp.loads(b"\x80\x04]r\x14\x7f\x94(.", source="memo.p")  # LONG_BINPUT 680825748
+    except rp.RestrictedPickleError:
+        pass
+    assert time.perf_counter() - start < 1.0

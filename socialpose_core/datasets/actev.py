@@ -32,16 +32,18 @@ from typing import Optional
 import numpy as np
 
 from socialpose_core import restricted_pickle
-from socialpose_core.datasets import DataError, DatasetSpec, option_number
+from socialpose_core.datasets import DataError, DatasetSpec
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.reader_checks import EXACT_INT, fits_float32, number, read_text, split_where, text_lines
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 
 NAME = "actev"
-VERSION = "1"
+VERSION = "2"  # 2: refused pickles skippable, values beyond float32 and ids beyond 2**53 refused
 PROTOCOL = Protocol(obs_len=8, pred_len=12, fps=2.5, units="px")
 TRAJ_DIRS = ("virat_2.5fps_resized_allfeature", "traj_2.5fps")
 SPLITS = ("train", "val", "test")
+MAX_GRID_CELLS = 5e6  # people x 2.5 fps steps of one video (real ones: about 1e5)
 
 OPTIONS = {
     "frame_step": "video frames between two 2.5 fps rows: auto (default, the commonest step; Next's is 12)",
@@ -70,27 +72,37 @@ def find_layout(path: str) -> tuple[Path, dict[str, list[Path]], Optional[Path]]
 
 def read_traj(path: Path, problems: Problems) -> np.ndarray:
     rows = []
-    with open(path, "r") as f:
-        for n, line in enumerate(f, 1):
-            parts = line.split()
-            if not parts:
-                continue
-            where = f"{path}:{n}"
-            if len(parts) != 4:
-                problems.bad(where, f"expected 4 fields 'frame_num person_id X Y', got {len(parts)}", "wrong field count")
-                continue
-            try:
-                fr, pid, x, y = (float(v) for v in parts)
-            except ValueError:
-                problems.bad(where, f"expected numbers 'frame_num person_id X Y', got {line.strip()!r}", "non-numeric")
-                continue
-            if not all(np.isfinite([fr, pid, x, y])):
-                problems.bad(where, "NaN or inf; expected finite 'frame_num person_id X Y'", "NaN")
-                continue
-            if fr != int(fr) or pid != int(pid):
-                problems.bad(where, "frame_num and person_id must be integers", "non-integer id")
-                continue
-            rows.append((int(fr), int(pid), x, y))
+    try:
+        lines = text_lines(read_text(path, "rows 'frame_num person_id X Y'"))
+    except DataError as e:
+        problems.bad(*split_where(str(e), path), "not UTF-8 text")
+        return np.zeros((0, 4))
+    if not any(line.strip() for line in lines):
+        problems.bad(str(path), "empty file; expected rows 'frame_num person_id X Y'", "empty file")
+    for n, line in enumerate(lines, 1):
+        parts = line.split()
+        if not parts:
+            continue
+        where = f"{path}:{n}"
+        if len(parts) != 4:
+            problems.bad(where, f"expected 4 fields 'frame_num person_id X Y', got {len(parts)}", "wrong field count")
+            continue
+        try:
+            fr, pid, x, y = (float(v) for v in parts)
+        except ValueError:
+            problems.bad(where, f"expected numbers 'frame_num person_id X Y', got {line.strip()!r}", "non-numeric")
+            continue
+        bad = [name for name, v in zip(("frame_num", "person_id", "X", "Y"), (fr, pid, x, y))
+               if not fits_float32(v)]
+        if bad:
+            problems.bad(where, f"{bad[0]} is {parts[('frame_num', 'person_id', 'X', 'Y').index(bad[0])]}; "
+                                f"expected finite 'frame_num person_id X Y' (|x| <= 3.4e38)", "NaN or out of range")
+            continue
+        if fr != int(fr) or pid != int(pid) or abs(fr) > EXACT_INT or abs(pid) > EXACT_INT:
+            problems.bad(where, f"frame_num {parts[0]}, person_id {parts[1]}; expected integers of at most "
+                                f"2**53", "non-integer id")
+            continue
+        rows.append((int(fr), int(pid), x, y))
     return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
 
 
@@ -104,9 +116,15 @@ def kp_file(kp_dir: Optional[Path], split: str, video: str) -> Optional[Path]:
 
 
 def read_kp(path: Path, problems: Problems) -> dict[tuple[int, int], np.ndarray]:
-    data = restricted_pickle.load_path(path, encoding="latin1")
+    try:
+        data = restricted_pickle.load_path(path, encoding="latin1")
+    except restricted_pickle.RestrictedPickleError as e:  # refused or unreadable: a bad file like any other
+        problems.bad(*split_where(str(e), path), "unreadable keypoint pickle")
+        return {}
     if not isinstance(data, dict):
-        raise DataError(f"{path}: expected a pickled dict '{{frame}}_{{person}}' -> [17, 3], got {type(data).__name__}")
+        problems.bad(str(path), f"expected a pickled dict '{{frame}}_{{person}}' -> [17, 3], got {type(data).__name__}",
+                     "not a dict")
+        return {}
     out = {}
     for key, value in data.items():
         k = key.decode("latin1") if isinstance(key, bytes) else str(key)
@@ -124,8 +142,8 @@ def read_kp(path: Path, problems: Problems) -> dict[tuple[int, int], np.ndarray]
             problems.bad(where, f"keypoints of shape {list(arr.shape)}; expected [17, 3] (COCO joints x 'X Y logit')",
                          "wrong joint count")
             continue
-        if not np.isfinite(arr).all():
-            problems.bad(where, "NaN or inf in the keypoints; expected pixels and a logit", "NaN")
+        if not fits_float32(arr).all():
+            problems.bad(where, "NaN, inf or |x| > 3.4e38 in the keypoints; expected pixels and a logit", "NaN")
             continue
         out[(int(fr), int(pid))] = arr
     return out
@@ -157,6 +175,9 @@ def video_tracks(video: str, rows: np.ndarray, kps: Optional[dict], step_opt, mi
     col = off // step
     ids, pidx = np.unique(rows[:, 1].astype(np.int64), return_inverse=True)
     n, t = len(ids), int(col.max()) + 1
+    if n * t > MAX_GRID_CELLS:  # one wrong frame number would allocate the whole gap
+        raise DataError(f"{where}: frames {f0}..{int(frames.max())} for {n} people make {n * t:g} person-steps; "
+                        f"expected at most {MAX_GRID_CELLS:g} (a wrong frame number?)")
     pos = np.full((n, t, 2), np.nan)
     pos[pidx, col] = rows[:, 2:4]
     kw = {}
@@ -196,8 +217,8 @@ def _load(path: str, options: dict) -> Dataset:
 
     _, files, kp_dir = find_layout(path)
     want_pose = option_bool(options, "pose", True)
-    min_score = option_number(options, "min_score", 0.0, float)
-    stride = option_number(options, "stride", 1, int)
+    min_score = number(options, "min_score", 0.0, float)
+    stride = number(options, "stride", 1, int, minimum=1)
     step_opt = options.get("frame_step", "auto")
     problems = Problems(skip_bad_option(options))
     parsed, heights, no_kp = [], [], 0

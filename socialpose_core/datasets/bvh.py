@@ -37,12 +37,15 @@ from typing import Optional
 
 import numpy as np
 
-from socialpose_core.datasets import DataError, DatasetSpec, option_bool, option_number
+from socialpose_core.datasets import DataError, DatasetSpec
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, split_indices, with_warning
+from socialpose_core.datasets.reader_checks import (fits_float32, number, protocol, read_text, split_where,
+                                                    text_lines)
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 
-VERSION = "2"  # 2: the virtual camera is placed from the clip's first frame only
+VERSION = "3"  # 2: the virtual camera is placed from the clip's first frame only; 3: options and values checked
+FRAME_TIME_RANGE = (1e-4, 10.0)  # seconds: 10 kHz to 0.1 fps; outside it the resampling grid is absurd
 BANDAI_MAP = {
     "pelvis": "Hips", "right_hip": "UpperLeg_R", "right_knee": "LowerLeg_R", "right_ankle": "Foot_R",
     "left_hip": "UpperLeg_L", "left_knee": "LowerLeg_L", "left_ankle": "Foot_L", "spine": "Spine",
@@ -75,24 +78,26 @@ CAMERA = {"width": 1920, "height": 1080, "focal": 1000.0, "cx": 960.0, "cy": 540
 OPTIONS = {
     "obs": "observed steps (default 4)",
     "pred": "predicted steps (default 12)",
-    "fps": "protocol fps; the clips are resampled to it (default 5)",
+    "fps": "protocol fps (0 < fps <= 1000); the clips are resampled to it (default 5)",
     "stride": "steps between window starts (default 1)",
-    "scale": "metres per BVH unit (default 0.01: centimetres)",
+    "scale": "metres per BVH unit, > 0 (default 0.01: centimetres)",
     "root_joint": "joint whose horizontal motion is the trajectory (default: the pelvis joint, Hips)",
     "split": "train,val,test shares of the clips (default 0.7,0.15,0.15)",
     "seed": "seed of the split by clip (default 0)",
-    "limit": "read only the first N clips, sorted by name (default: all)",
+    "limit": "read only the first N >= 1 clips, sorted by name (default: all)",
     "skip_bad": "skip unreadable clips, reporting how many (default false)",
     "cache": "use the safetensors cache (default true)",
 }
 
 
 class BVH:
-    """A parsed BVH file: joint names, parents, offsets, channels and the motion [F, C]."""
+    """A parsed BVH file: joint names, parents, offsets, channels, the motion [F, C] and the file
+    line of each frame (for error messages)."""
 
-    def __init__(self, names, parents, offsets, channels, motion, frame_time):
+    def __init__(self, names, parents, offsets, channels, motion, frame_time, frame_lines=None):
         self.names, self.parents, self.offsets = names, parents, np.asarray(offsets, np.float64)
         self.channels, self.motion, self.frame_time = channels, motion, frame_time
+        self.frame_lines = list(frame_lines) if frame_lines is not None else list(range(1, len(motion) + 1))
 
     @property
     def fps(self) -> float:
@@ -100,11 +105,7 @@ class BVH:
 
 
 def parse_bvh(path: Path) -> BVH:
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read ({e})") from None
-    lines = text.splitlines()
+    lines = text_lines(read_text(path, "a BVH text file (HIERARCHY, then MOTION)"))
     names, parents, offsets, channels = [], [], [], []
     stack: list[int] = []
     i = 0
@@ -140,9 +141,9 @@ def parse_bvh(path: Path) -> BVH:
                 continue
             try:
                 offsets[-1] = [float(v) for v in tok[1:4]]
-                assert len(tok) >= 4
+                assert len(tok) >= 4 and fits_float32(offsets[-1]).all()
             except (ValueError, AssertionError):
-                raise DataError(f"{w}: OFFSET {tok[1:]}; expected three numbers") from None
+                raise DataError(f"{w}: OFFSET {' '.join(tok[1:])}; expected three finite numbers") from None
         elif tok[0] == "CHANNELS":
             try:
                 n = int(tok[1])
@@ -177,8 +178,10 @@ def parse_bvh(path: Path) -> BVH:
                 frame_time = float(line.split(":", 1)[1])
             except ValueError:
                 raise DataError(f"{path}:{i}: {line!r}; expected 'Frame Time: seconds'") from None
-            if not frame_time > 0:
-                raise DataError(f"{path}:{i}: frame time {frame_time}; expected > 0")
+            lo, hi = FRAME_TIME_RANGE
+            if not lo <= frame_time <= hi:
+                raise DataError(f"{path}:{i}: Frame Time {line.split(':', 1)[1].strip()}; expected seconds per frame "
+                                f"between {lo:g} and {hi:g}")
         elif line:
             raise DataError(f"{path}:{i}: {line[:40]!r}; expected 'Frames:' and 'Frame Time:'")
     if nframes is None or frame_time is None:
@@ -205,7 +208,7 @@ def parse_bvh(path: Path) -> BVH:
     if not np.isfinite(motion).all():
         r = int(np.flatnonzero(~np.isfinite(motion).all(1))[0])
         raise DataError(f"{path}:{body[r][0]}: NaN or infinite value; expected {nch} finite numbers")
-    return BVH(names, parents, offsets, channels, motion, frame_time)
+    return BVH(names, parents, offsets, channels, motion, frame_time, [n for n, _ in body])
 
 
 def _rot(axis: str, deg: np.ndarray) -> np.ndarray:
@@ -287,8 +290,9 @@ def project(world: np.ndarray, valid: np.ndarray):
 
 def clip_tracks(path: Path, options: dict) -> Tracks:
     bvh = parse_bvh(path)
-    scale = option_number(options, "scale", 0.01, float)
-    world = forward_kinematics(bvh) * scale @ Y_UP_TO_Z_UP.T
+    scale = number(options, "scale", 0.01, float, above=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        world = forward_kinematics(bvh) * scale @ Y_UP_TO_Z_UP.T
     jmap = joint_map(bvh.names, path)
     root_name = options.get("root_joint")
     if root_name:
@@ -302,6 +306,11 @@ def clip_tracks(path: Path, options: dict) -> Tracks:
     traj = world[:, root, :2]
     valid = np.ones((1, f), bool)
     px, ok = project(joints, np.ones(joints.shape[:2], bool))
+    fits = fits_float32(world).all((1, 2)) & (fits_float32(px).all(-1) | ~ok).all(-1)
+    if not fits.all():
+        r = int(np.flatnonzero(~fits)[0])
+        raise DataError(f"{path}:{bvh.frame_lines[r]}: joint positions beyond float32 range (|x| > 3.4e38) at "
+                        f"scale {scale:g} m per unit; expected motion values of a plausible size")
     return Tracks(frames=np.arange(f) * bvh.frame_time, positions=traj[None].astype(np.float32), valid=valid,
                   agent_ids=[path.stem], pose3d=joints[None].astype(np.float32), pose2d=px[None],
                   joint_valid2d=ok[None], skeleton3d="h36m_17", skeleton2d="h36m_17", fps=bvh.fps, name=path.stem)
@@ -311,7 +320,7 @@ def _shares(options):
     text = options.get("split", "0.7,0.15,0.15")
     try:
         s = [float(v) for v in text.split(",")]
-        assert len(s) == 3 and min(s) >= 0 and sum(s) > 0
+        assert len(s) == 3 and all(np.isfinite(s)) and min(s) >= 0 and sum(s) > 0
     except (ValueError, AssertionError):
         raise DataError(f"--data-opt split={text}: expected three shares train,val,test such as 0.7,0.15,0.15") from None
     return [v / sum(s) for v in s]
@@ -321,8 +330,8 @@ def clip_files(root: Path, options: dict) -> list[Path]:
     files = [root] if root.is_file() else sorted(root.rglob("*.bvh"))
     if not files:
         raise DataError(f"{root}: no .bvh file")
-    limit = option_number(options, "limit", None)
-    return files[:limit] if limit else files
+    limit = number(options, "limit", None, int, minimum=1)
+    return files if limit is None else files[:limit]
 
 
 def load(path, options: dict) -> Dataset:
@@ -331,22 +340,22 @@ def load(path, options: dict) -> Dataset:
 
     def loader() -> Dataset:
         problems = Problems(skip_bad_option(options))
-        protocol = Protocol(option_number(options, "obs", 4), option_number(options, "pred", 12),
-                            option_number(options, "fps", 5.0, float))
-        stride = option_number(options, "stride", 1)
+        proto = protocol(options, SPEC.protocol)
+        stride = number(options, "stride", 1, int, minimum=1)
         shares = _shares(options)
-        seed = option_number(options, "seed", 0)
+        seed = number(options, "seed", 0, int, minimum=0)
         per_clip = []
+        number(options, "scale", 0.01, float, above=0)  # refused here, not as a bad clip
         for f in files:
             try:
                 tracks = clip_tracks(f, options)
             except DataError as e:
-                problems.bad(str(f), str(e), "unreadable BVH clip")
+                problems.bad(*split_where(str(e), f), "unreadable BVH clip")
                 continue
-            per_clip.append(tracks_to_scenes(tracks, protocol, "bvh", stride=stride))
+            per_clip.append(tracks_to_scenes(tracks, proto, "bvh", stride=stride))
         if not any(per_clip):
-            raise DataError(f"{path}: no clip long enough for {protocol.describe()} "
-                            f"({protocol.seq_len / protocol.fps:g} s)")
+            raise DataError(f"{path}: no clip long enough for {proto.describe()} "
+                            f"({proto.seq_len / proto.fps:g} s)")
         # the dataset's median person height in pixels
         heights = []
         for scenes in per_clip:
@@ -360,7 +369,7 @@ def load(path, options: dict) -> Dataset:
         iv, it, itr = split_indices(len(per_clip), (shares[1], shares[2]), seed)
         pick = lambda idx: [s for i in idx for s in per_clip[i]]  # noqa: E731
         warning = problems.report("bvh")
-        return Dataset(name="bvh", protocol=protocol, train=pick(itr), val=pick(iv), test=pick(it),
+        return Dataset(name="bvh", protocol=proto, train=pick(itr), val=pick(iv), test=pick(it),
                        description=with_warning(f"BVH clips from {path} ({len(per_clip)} clips, split by clip)", warning))
 
     return cached_load("bvh", files, options, loader, version=VERSION)

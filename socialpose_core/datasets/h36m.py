@@ -45,13 +45,14 @@ from typing import Optional
 
 import numpy as np
 
-from socialpose_core.datasets import DataError, DatasetSpec, option_number
+from socialpose_core.datasets import DataError, DatasetSpec
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.reader_checks import fits_float32, number, read_text, split_where, text_lines
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 
 NAME = "h36m"
-VERSION = "1"
+VERSION = "2"  # 2: empty files, bytes that are not UTF-8 and values beyond float32 refused
 PROTOCOL = Protocol(obs_len=9, pred_len=12, fps=2.5, units="m")
 SOURCE_FPS = 50.0
 ACTIVITIES = ("walking", "walkingtogether", "walkingdog")
@@ -162,28 +163,51 @@ def root_is_absolute(channels: np.ndarray) -> bool:
 # readers
 
 
-def read_expmap(path: Path, problems: Problems) -> np.ndarray:
-    rows = []
-    with open(path, "r") as f:
-        for n, line in enumerate(f, 1):
-            text = line.strip()
-            if not text:
-                continue
-            parts = text.split(",")
-            if len(parts) != 99:
-                problems.bad(f"{path}:{n}", f"expected 99 comma-separated numbers (root translation 3, root "
-                                            f"rotation 3, 31 joints x 3 exp-map), got {len(parts)}", "wrong column count")
-                continue
-            try:
-                vals = [float(v) for v in parts]
-            except ValueError:
-                problems.bad(f"{path}:{n}", "expected 99 numbers, found a non-numeric value", "non-numeric value")
-                continue
-            if not np.isfinite(vals).all():
-                problems.bad(f"{path}:{n}", "NaN or inf; expected 99 finite numbers", "NaN")
-                continue
-            rows.append(vals)
-    return np.asarray(rows, dtype=np.float64).reshape(-1, 99)
+def read_expmap(path: Path, problems: Problems) -> tuple[np.ndarray, list[int]]:
+    """The channels [T, 99] of one exp-map file and the file line of each row."""
+    try:
+        lines = text_lines(read_text(path, "99 comma-separated numbers per line"))
+    except DataError as e:
+        problems.bad(*split_where(str(e), path), "not UTF-8 text")
+        return np.zeros((0, 99)), []
+    rows, numbers, seen = [], [], 0
+    for n, line in enumerate(lines, 1):
+        text = line.strip()
+        if not text:
+            continue
+        seen += 1
+        parts = text.split(",")
+        if len(parts) != 99:
+            problems.bad(f"{path}:{n}", f"expected 99 comma-separated numbers (root translation 3, root "
+                                        f"rotation 3, 31 joints x 3 exp-map), got {len(parts)}", "wrong column count")
+            continue
+        try:
+            vals = [float(v) for v in parts]
+        except ValueError:
+            col = next(i for i, v in enumerate(parts) if not _is_number(v))
+            problems.bad(f"{path}:{n}", f"column {col + 1} is {parts[col].strip()[:20]!r}; expected 99 numbers",
+                         "non-numeric value")
+            continue
+        fits = fits_float32(vals)
+        if not fits.all():
+            col = int(np.flatnonzero(~fits)[0])
+            problems.bad(f"{path}:{n}", f"column {col + 1} is {parts[col].strip()}; expected 99 finite numbers "
+                                        f"(|x| <= 3.4e38)", "NaN or out of range")
+            continue
+        rows.append(vals)
+        numbers.append(n)
+    if not seen:
+        problems.bad(str(path), "empty file; expected one line of 99 comma-separated numbers per frame (50 fps)",
+                     "empty file")
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 99), numbers
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
 
 
 def read_cdf(path: Path, problems: Problems) -> np.ndarray:
@@ -262,7 +286,7 @@ def _load(path: str, options: dict) -> Dataset:
     unknown = sorted(acts - set(ACTIVITIES))
     if unknown:
         raise DataError(f"--data-opt activities: unknown {', '.join(unknown)}; expected some of {', '.join(ACTIVITIES)}")
-    stride = option_number(options, "stride", 1, int)
+    stride = number(options, "stride", 1, int, minimum=1)
     split_of = {}
     for split in ("train", "val", "test"):
         for s in _subjects(options, split):
@@ -277,13 +301,19 @@ def _load(path: str, options: dict) -> Dataset:
             continue
         name = f"{subj}/{p.stem.replace(' ', '_')}"
         if source == "expmap":
-            ch = read_expmap(p, problems)
+            ch, lines = read_expmap(p, problems)
             if len(ch) == 0:
                 continue
             mode = root_mode if root_mode != "auto" else ("absolute" if root_is_absolute(ch) else "delta")
             modes.append(mode)
             root = integrate_root_deltas(ch) if mode == "delta" else (None, None)
-            joints = forward_kinematics(ch, *root) @ Y_UP_TO_Z_UP.T / 1000.0
+            with np.errstate(over="ignore", invalid="ignore"):
+                joints = forward_kinematics(ch, *root) @ Y_UP_TO_Z_UP.T / 1000.0
+            fits = fits_float32(joints).all((1, 2))
+            if not fits.all():
+                problems.bad(f"{p}:{lines[int(np.flatnonzero(~fits)[0])]}", f"joint positions beyond float32 range "
+                             f"(root {mode}); expected millimetres of a plausible size", "out of range")
+                continue
         else:
             joints = read_cdf(p, problems) / 1000.0
         splits[split].extend(tracks_to_scenes(joints_to_tracks(joints, name), PROTOCOL, NAME, stride=stride))

@@ -1,0 +1,115 @@
+"""Checks the binary and JSON readers share (BVH, H3.6M, JTA, ACTEV, Urban, JRDB): option values
+in range, text decoded the same way everywhere, JSON parsed into one clear error, and numbers that
+survive the float32 cast of a scene.
+
+- ``number``: a ``--data-opt`` number that is finite and within its bounds (``limit=-1``,
+  ``scale=nan`` or ``fps=inf`` are refused naming the option and what it takes);
+- ``protocol``: the ``obs`` / ``pred`` / ``fps`` options of a reader with a configurable protocol;
+- ``read_text``: UTF-8 with or without a byte-order mark; a byte that is not UTF-8 is reported with
+  its line; ``text_lines`` splits on ``\\n``, ``\\r\\n`` and ``\\r`` only (``str.splitlines`` would
+  also split on U+2028, form feeds and other characters that editors do not show as line breaks);
+- ``load_json``: a JSON file as Python data; an integer literal too long for a float64 becomes
+  ``inf`` (refused by the readers' range checks, never an OverflowError), deep nesting and syntax
+  errors become one DataError line with the file and line;
+- ``FLOAT32_MAX`` / ``fits_float32``: a coordinate that is finite in float64 but not in float32
+  would turn into ``inf`` in a scene and silently mark the agent missing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from socialpose_core.datasets import DataError, option_number
+from socialpose_core.scene import Protocol
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+EXACT_INT = 2 ** 53  # frame numbers and ids above this are not exact in float64
+_LINE_BREAK = re.compile(r"\r\n|\r|\n")
+
+
+def _expected(kind, minimum, above, maximum) -> str:
+    bounds = [f"{op} {v:g}" for op, v in ((">=", minimum), (">", above), ("<=", maximum)) if v is not None]
+    return ("an integer" if kind is int else "a finite number") + (" " + " and ".join(bounds) if bounds else "")
+
+
+def number(options: dict, key: str, default, kind=int, *, minimum: Optional[float] = None,
+           above: Optional[float] = None, maximum: Optional[float] = None):
+    """``--data-opt key=value`` as ``kind``, refused unless finite and within the bounds."""
+    value = option_number(options, key, default, kind)
+    if options.get(key) is None:
+        return value
+    ok = (math.isfinite(value) and (minimum is None or value >= minimum) and (above is None or value > above)
+          and (maximum is None or value <= maximum))
+    if not ok:
+        raise DataError(f"--data-opt {key}={options[key]}: expected {_expected(kind, minimum, above, maximum)}")
+    return value
+
+
+MAX_FPS = 1000.0
+
+
+def protocol(options: dict, default: Protocol) -> Protocol:
+    """The protocol of the ``obs``, ``pred`` and ``fps`` options (each >= 1 step, 0 < fps <= 1000)."""
+    return Protocol(number(options, "obs", default.obs_len, int, minimum=1),
+                    number(options, "pred", default.pred_len, int, minimum=1),
+                    number(options, "fps", default.fps, float, above=0, maximum=MAX_FPS), default.units)
+
+
+def read_text(path: Path, expected: str = "a text file") -> str:
+    """The file decoded as UTF-8 (a leading byte-order mark dropped); one DataError line otherwise."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise DataError(f"{path}: cannot read ({e.strerror or e})") from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        col = e.start - (data.rfind(b"\n", 0, e.start) + 1) + 1
+        raise DataError(f"{path}:{line}: byte 0x{data[e.start]:02x} at column {col} is not UTF-8 text; "
+                        f"expected {expected}") from None
+
+
+def text_lines(text: str) -> list[str]:
+    """Lines split at \\n, \\r\\n and \\r (the line numbers an editor shows); no trailing empty line."""
+    lines = _LINE_BREAK.split(text)
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines
+
+
+def _int_or_float(literal: str):
+    # a literal of 19 digits or more may not fit int64 or float64: as a float it is either exact
+    # enough to be refused with its value (ids, frames) or inf (refused as not finite)
+    return int(literal) if len(literal.lstrip("-")) < 19 else float(literal)
+
+
+def load_json(path: Path, expected: str):
+    """Python data of a JSON file; ``expected`` says what the file should hold, for the error line."""
+    text = read_text(path, f"JSON: {expected}")
+    try:
+        return json.loads(text, parse_int=_int_or_float)
+    except json.JSONDecodeError as e:
+        raise DataError(f"{path}:{e.lineno}: not valid JSON ({e.msg} at column {e.colno}); expected {expected}") from None
+    except RecursionError:
+        raise DataError(f"{path}: JSON nested too deeply to read; expected {expected}") from None
+    except ValueError as e:  # e.g. an integer literal beyond Python's digit limit
+        raise DataError(f"{path}: not valid JSON ({e}); expected {expected}") from None
+
+
+def split_where(text: str, path) -> tuple[str, str]:
+    """("file[:line]", rest) of a DataError message that starts with ``path``, for ``Problems.bad``
+    (which prefixes the place itself); (str(path), text) when it does not."""
+    m = re.match(re.escape(str(path)) + r"(:\d+)?: ", text)
+    return (text[:m.end() - 2], text[m.end():]) if m else (str(path), text)
+
+
+def fits_float32(values) -> np.ndarray:
+    """Elementwise: finite and within float32 range (NaN, inf and |x| > 3.4e38 are False)."""
+    return np.abs(np.asarray(values, dtype=np.float64)) <= FLOAT32_MAX
