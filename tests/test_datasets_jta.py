@@ -164,3 +164,55 @@ def test_bad_option_values(tmp_path):
     with pytest.raises(DataError, match="static=maybe"):
         jta.load(str(tmp_path), {"static": "maybe"})
     assert "bogus" not in jta.SPEC.options and "skip_bad" in jta.SPEC.options
+
+
+def test_huge_ids_strings_and_values_as_written(tmp_path):
+    f = tmp_path / "annotations" / "train" / "seq_9.json"
+    write_sequence(f, num_frames=260)
+    rows = json.loads(f.read_text())
+    rows[3][1] = 1e300  # was reported as person -9223372036854775808
+    f.write_text(json.dumps(rows))
+    with pytest.raises(DataError, match=r"seq_9\.json: row 3: NaN, inf or \|x\| > 3.4e38 in the row; "
+                                        r"expected .*, got \[1, 1e\+300, 3,") as exc:
+        jta.load(str(tmp_path), {})
+    assert "-9223372036854775808" not in str(exc.value)
+    rows[3][1] = 1e20  # within float32, not an exact int64 id
+    f.write_text(json.dumps(rows))
+    with pytest.raises(DataError, match=r"row 3: frame and person id must be integers of at most 2\*\*53; "
+                                        r"expected .*, got \[1, 1e\+20, 3,"):
+        jta.load(str(tmp_path), {})
+    text = json.dumps(rows).replace("1e+20", "1" + "0" * 400, 1)  # an integer literal beyond float64
+    f.write_text(text)
+    with pytest.raises(DataError, match=r"row 3: NaN, inf or \|x\| > 3.4e38 in the row"):
+        jta.load(str(tmp_path), {})
+    rows[3][1] = 10
+    rows[4][5] = 1e300  # finite in float64, inf in a float32 scene
+    f.write_text(json.dumps(rows))
+    with pytest.raises(DataError, match=r"row 4: NaN, inf or \|x\| > 3.4e38"):
+        jta.load(str(tmp_path), {})
+    rows[4][5] = "1.5"
+    f.write_text(json.dumps(rows))
+    with pytest.raises(DataError, match=r"row 4: expected 10 numbers .*'1.5'"):
+        jta.load(str(tmp_path), {})
+
+
+def test_bom_binary_and_json_errors(tmp_path):
+    f = tmp_path / "annotations" / "train" / "seq_9.json"
+    write_sequence(f, num_frames=260)
+    clean = jta.load(str(tmp_path), {"balance": "false"})
+    f.write_bytes(b"\xef\xbb\xbf" + f.read_bytes())  # a BOM: the same file (was refused by json)
+    same = jta.load(str(tmp_path), {"balance": "false"})
+    assert len(same.train) == len(clean.train)
+    np.testing.assert_array_equal(same.train[0].traj, clean.train[0].traj)
+    f.write_text("[[1, 2,\n 3]\n")
+    with pytest.raises(DataError, match=r"seq_9\.json:3: not valid JSON \(Expecting .,. delimiter"):
+        jta.load(str(tmp_path), {})
+    f.write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(DataError, match=r"seq_9\.json: JSON nested too deeply"):
+        jta.load(str(tmp_path), {})
+    f.write_bytes(b"[[1,\n\x80]]")
+    with pytest.raises(DataError, match=r"seq_9\.json:2: byte 0x80 at column 1 is not UTF-8"):
+        jta.load(str(tmp_path), {})
+    for key, value in (("stride", "0"), ("plane_tol_deg", "nan"), ("neighbour_radius", "-1"), ("seed", "-2")):
+        with pytest.raises(DataError, match=f"--data-opt {key}={value}: expected"):
+            jta.load(str(tmp_path), {key: value})

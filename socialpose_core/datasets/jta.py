@@ -31,21 +31,21 @@ Preprocessing (paper §IV-A):
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from socialpose_core.datasets import DataError, DatasetSpec, option_bool, option_number
+from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.reader_checks import EXACT_INT, fits_float32, load_json, number
 from socialpose_core.datasets.tracks import Tracks, balance, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 from socialpose_core.skeletons import get_skeleton
 
 NAME = "jta"
-VERSION = "1"
+VERSION = "2"  # 2: frames and ids beyond 2**53 and coordinates beyond float32 refused
 PROTOCOL = Protocol(obs_len=9, pred_len=12, fps=2.5, units="m")
 SOURCE_FPS = 30.0
 NUM_JOINTS = 22
@@ -82,14 +82,12 @@ class _Opts:
         self.occluded = occluded
         seqs = options.get("sequences")
         self.sequences = None if not seqs else {s.strip() for s in seqs.split(",") if s.strip()}
-        self.tol_deg = option_number(options, "plane_tol_deg", 2.0, float)
-        self.tol_m = option_number(options, "plane_tol_m", 0.15, float)
-        self.stride = option_number(options, "stride", 1, int)
-        if self.stride < 1:
-            raise DataError(f"--data-opt stride={self.stride}: expected an integer >= 1")
-        self.radius = option_number(options, "neighbour_radius", None, float)
+        self.tol_deg = number(options, "plane_tol_deg", 2.0, float, minimum=0)
+        self.tol_m = number(options, "plane_tol_m", 0.15, float, minimum=0)
+        self.stride = number(options, "stride", 1, int, minimum=1)
+        self.radius = number(options, "neighbour_radius", None, float, minimum=0)
         self.balance = option_bool(options, "balance", True)
-        self.seed = option_number(options, "seed", 0, int)
+        self.seed = number(options, "seed", 0, int, minimum=0)
         self.skip_bad = skip_bad_option(options)
 
 
@@ -127,16 +125,13 @@ def _seq_key(p: Path):
 
 def parse_matrix(path: Path, problems: Problems) -> np.ndarray:
     """The annotation matrix [R, 10] as float64, rows checked; bad rows raise or are skipped."""
-    try:
-        with open(path, "r") as f:
-            data = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise DataError(f"{path}: not a JSON annotation matrix ({exc}); expected a list of rows {COLUMNS}") from None
+    data = load_json(path, f"a list of rows {COLUMNS}")
     if not isinstance(data, list):
         raise DataError(f"{path}: expected a JSON list of rows {COLUMNS}, got {type(data).__name__}")
     try:
-        mat = np.asarray(data, dtype=np.float64)
-        ok_shape = mat.ndim == 2 and mat.shape[1] == 10
+        mat = np.asarray(data)  # numbers only: a string "1" or a null goes through the checks below
+        ok_shape = mat.ndim == 2 and mat.shape[1] == 10 and mat.dtype.kind in "biuf"
+        mat = mat.astype(np.float64)
     except (ValueError, TypeError):
         mat, ok_shape = None, False
     if not ok_shape:  # find the bad rows one by one
@@ -147,26 +142,34 @@ def parse_matrix(path: Path, problems: Problems) -> np.ndarray:
                 problems.bad(f"{path}: row {i}", f"expected 10 numbers {COLUMNS}, got {n}", "row of wrong length")
                 continue
             try:
-                rows.append([float(v) for v in row])
+                rows.append([_number(v) for v in row])
             except (TypeError, ValueError):
                 problems.bad(f"{path}: row {i}", f"expected 10 numbers {COLUMNS}, got {row!r}", "non-numeric value")
         mat = np.asarray(rows, dtype=np.float64).reshape(-1, 10)
         index = np.arange(len(mat))  # row numbers are approximate after skipping; messages above are exact
     else:
         index = np.arange(len(mat))
-    bad = ~np.isfinite(mat).all(1)
+    bad = ~fits_float32(mat).all(1)
     jt = mat[:, 2]
     bad_joint = ~bad & ((jt != np.round(jt)) | (jt < 0) | (jt >= NUM_JOINTS))
-    bad_ids = ~bad & ((mat[:, 0] != np.round(mat[:, 0])) | (mat[:, 1] != np.round(mat[:, 1])))
-    for mask, why, reason in ((bad, "NaN or inf in the row", "NaN"),
+    ids = mat[:, :2]
+    bad_ids = ~bad & ((ids != np.round(ids)) | (np.abs(ids) > EXACT_INT)).any(1)
+    for mask, why, reason in ((bad, "NaN, inf or |x| > 3.4e38 in the row", "NaN"),
                               (bad_joint, f"joint type must be an integer 0..{NUM_JOINTS - 1}", "bad joint type"),
-                              (bad_ids, "frame and person id must be integers", "bad frame or id")):
+                              (bad_ids, "frame and person id must be integers of at most 2**53", "bad frame or id")):
         for i in np.flatnonzero(mask)[:1000]:
-            problems.bad(f"{path}: row {int(index[i])}", f"{why}; expected {COLUMNS}, got {mat[i].tolist()}", reason)
+            got = "[" + ", ".join(f"{v:g}" for v in mat[i]) + "]"  # as written: 1e+300, not an int64 overflow
+            problems.bad(f"{path}: row {int(index[i])}", f"{why}; expected {COLUMNS}, got {got}", reason)
         if mask.sum() > 1000:  # only reached with skip_bad: count the rest without formatting
             for _ in range(int(mask.sum()) - 1000):
                 problems.bad(f"{path}", why, reason)
     return mat[~(bad | bad_joint | bad_ids)]
+
+
+def _number(v) -> float:
+    if not isinstance(v, (int, float)):  # float("1") would pass a string
+        raise TypeError(v)
+    return float(v)
 
 
 MAX_GRID_CELLS = 5e6  # people x frames of one sequence (real ones: about 1e5)
