@@ -153,3 +153,38 @@ def test_registered_reader_refuses_unknown_option(name, tmp_path, monkeypatch):
             load_dataset(name, {})
     finally:
         reset_manager()
+
+
+def test_hostile_values_are_one_line_each(tmp_path):
+    good = track("ped", "train")
+    write(tmp_path, "ok", good)
+    clean = urban.load(str(tmp_path), {})
+    cases = [
+        ({"vru_type": ["ped"]}, r"vru_type \['ped'\]: expected 'ped' or 'bike'"),  # was: TypeError unhashable
+        ({"head_smoothed": [[1e300, 0, 1.7]] + good["head_smoothed"][1:]},
+         r"head_smoothed\[0\]: \[1e\+300, 0, 1.7\]; expected metres within float32"),  # was: silently missing
+        ({"head_smoothed": [["1", 0, 1.7]] + good["head_smoothed"][1:]}, r"head_smoothed\[0\]: expected 3 numbers"),
+        ({"timestamps": ["0"] + good["timestamps"][1:]}, "timestamps: expected a list of numbers"),
+    ]
+    for change, message in cases:
+        write(tmp_path, "bad", {**good, **change})
+        with pytest.raises(DataError, match=rf"bad\.json: {message}") as exc:
+            urban.load(str(tmp_path), {})
+        assert "\n" not in str(exc.value)
+        skipped = urban.load(str(tmp_path), {"skip_bad": "true"})
+        assert "skipped 1" in skipped.description and len(skipped.train) == len(clean.train)
+    (tmp_path / "bad.json").write_text("")
+    with pytest.raises(DataError, match=r"bad\.json:1: not valid JSON") as exc:
+        urban.load(str(tmp_path), {})
+    assert str(exc.value).count("bad.json") == 1
+    (tmp_path / "bad.json").write_bytes(b"\xef\xbb\xbf" + json.dumps(good).encode())  # a BOM: a valid track
+    assert len(urban.load(str(tmp_path), {}).train) == 2 * len(clean.train)
+
+
+def test_time_unit_that_makes_an_absurd_step(tmp_path):
+    write(tmp_path, "ok", track("ped", "train"))
+    # microseconds read as seconds: a step of 11 hours (was: a resampling grid of 10**6 steps per sample)
+    with pytest.raises(DataError, match=r"timestamps: step 40000 s; expected 0.005 to 1 s between samples"):
+        urban.load(str(tmp_path), {"time_unit": "s"})
+    with pytest.raises(DataError, match="stride=0: expected an integer >= 1"):
+        urban.load(str(tmp_path), {"stride": "0"})

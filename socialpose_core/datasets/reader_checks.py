@@ -110,6 +110,14 @@ def split_where(text: str, path) -> tuple[str, str]:
     return (text[:m.end() - 2], text[m.end():]) if m else (str(path), text)
 
 
+def json_number(value) -> float:
+    """A JSON number as float; a string, bool, null, list or object raises TypeError (``float("1")``
+    and ``float(True)`` would pass them)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{value!r} is not a number")
+    return float(value)
+
+
 def fits_float32(values) -> np.ndarray:
     """Elementwise: finite and within float32 range (NaN, inf and |x| > 3.4e38 are False)."""
     return np.abs(np.asarray(values, dtype=np.float64)) <= FLOAT32_MAX

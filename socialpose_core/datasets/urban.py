@@ -24,26 +24,27 @@ to 5 fps, and cut into windows of 4 + 12 steps (paper §IV-A); one agent per sce
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
 
-from socialpose_core.datasets import DataError, DatasetSpec, option_bool, option_number
+from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.reader_checks import fits_float32, json_number, load_json, number, split_where
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import CYCLIST, PEDESTRIAN, Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
 
 NAME = "urban"
-VERSION = "1"
+VERSION = "2"  # 2: coordinates beyond float32, non-number values and absurd time steps refused
 PROTOCOL = Protocol(obs_len=4, pred_len=12, fps=5.0, units="m")
 SOURCE_JOINTS = ("head", "thorax", "lshoulder", "rshoulder", "lelbow", "relbow", "lwrist", "rwrist",
                  "lhip", "rhip", "lknee", "rknee", "lfoot", "rfoot")
 VRU_CLASS = {"ped": PEDESTRIAN, "bike": CYCLIST}
 SET_SPLIT = {"train": "train", "validation": "val", "valid": "val", "val": "val", "test": "test"}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+STEP_RANGE = (0.005, 1.0)  # seconds between samples: 1 to 200 Hz
 
 URBAN_14 = register_skeleton(
     Skeleton(
@@ -77,14 +78,18 @@ OPTIONS = {
 
 
 def _time_scale(ts: np.ndarray, unit: str, where: str) -> float:
-    if unit != "auto":
-        return TIME_UNITS[unit]
     step = float(np.median(np.diff(ts)))
+    lo, hi = STEP_RANGE
+    if unit != "auto":
+        if not lo <= step * TIME_UNITS[unit] <= hi:
+            raise ValueError(f"timestamps: step {step:g} {unit}; expected {lo:g} to {hi:g} s between samples "
+                             f"(1 to 200 Hz) in the time_unit given")
+        return TIME_UNITS[unit]
     for name in ("s", "ms", "us", "ns"):
-        if 0.005 <= step * TIME_UNITS[name] <= 1.0:
+        if lo <= step * TIME_UNITS[name] <= hi:
             return TIME_UNITS[name]
-    raise DataError(f"{where}: timestamps step by {step:g}; cannot tell their unit (s, ms, us, ns at 1-200 Hz); "
-                    f"give --data-opt time_unit=...")
+    raise ValueError(f"timestamps: step {step:g}; cannot tell their unit (s, ms, us, ns at 1-200 Hz); "
+                     f"give --data-opt time_unit=...")
 
 
 def _coords(value, length: int, where: str, field: str, allow_null: bool) -> np.ndarray:
@@ -101,32 +106,33 @@ def _coords(value, length: int, where: str, field: str, allow_null: bool) -> np.
         if not isinstance(v, list) or len(v) != 3:
             raise ValueError(f"{field}[{i}]: expected [x, y, z], got {v!r}")
         try:
-            out[i] = [float(c) for c in v]
-        except (TypeError, ValueError):
-            raise ValueError(f"{field}[{i}]: expected 3 numbers, got {v!r}") from None
+            out[i] = [json_number(c) for c in v]
+        except TypeError:
+            raise ValueError(f"{field}[{i}]: expected 3 numbers, got {str(v)[:60]}") from None
+        if not (fits_float32(out[i]) | np.isnan(out[i])).all():
+            raise ValueError(f"{field}[{i}]: {str(v)[:60]}; expected metres within float32 range (|x| <= 3.4e38)")
     return out
 
 
 def read_track(path: Path, opts: dict):
     """(split, agent_class, Tracks) of one track file; raises ValueError with the reason."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"not a JSON track ({exc})") from None
+    data = load_json(path, "one JSON object per track with vru_type, set, timestamps, head_smoothed, pose3d")
     if not isinstance(data, dict):
         raise ValueError("expected a JSON object with vru_type, set, timestamps, head_smoothed, pose3d")
     for key in ("vru_type", "set", "timestamps", "head_smoothed", "pose3d"):
         if key not in data:
             raise ValueError(f"missing field {key!r} (expected vru_type, set, timestamps, head_smoothed, pose3d)")
     vru = data["vru_type"]
-    if vru not in VRU_CLASS:
+    if not isinstance(vru, str) or vru not in VRU_CLASS:
         raise ValueError(f"vru_type {vru!r}: expected 'ped' or 'bike'")
     split = SET_SPLIT.get(str(data["set"]).lower())
     if split is None:
         raise ValueError(f"set {data['set']!r}: expected train, validation or test")
     try:
-        ts = np.asarray(data["timestamps"], dtype=np.float64)
-    except (TypeError, ValueError):
+        if not isinstance(data["timestamps"], list):
+            raise TypeError
+        ts = np.array([json_number(t) for t in data["timestamps"]], dtype=np.float64)
+    except TypeError:
         raise ValueError("timestamps: expected a list of numbers") from None
     if ts.ndim != 1 or len(ts) < 2 or not np.isfinite(ts).all() or not (np.diff(ts) > 0).all():
         raise ValueError("timestamps: expected at least 2 finite, increasing numbers")
@@ -178,13 +184,16 @@ def _load(path: str, files: list[Path], options: dict) -> Dataset:
     if unit not in ("auto", *TIME_UNITS):
         raise DataError(f"--data-opt time_unit={unit}: expected auto, s, ms, us or ns")
     opts = {"time_unit": unit, "nan_as_missing": option_bool(options, "nan_as_missing", False)}
-    stride = option_number(options, "stride", 1, int)
+    stride = number(options, "stride", 1, int, minimum=1)
     problems = Problems(skip_bad_option(options))
     splits: dict[str, list] = {"train": [], "val": [], "test": []}
     counts = {"ped": 0, "bike": 0}
     for p in files:
         try:
             split, vru, tracks = read_track(p, opts)
+        except DataError as exc:  # the file itself: not UTF-8 or not JSON
+            problems.bad(*split_where(str(exc), p), "not a JSON file")
+            continue
         except ValueError as exc:
             problems.bad(str(p), str(exc), str(exc).split(":")[0])
             continue
