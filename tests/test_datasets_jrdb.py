@@ -109,3 +109,43 @@ def test_bad_records(tmp_path):
         jrdb.load(str(tmp_path), {"skip_bad": "false"})
     with pytest.raises(DataError, match="no labels/labels_3d"):
         jrdb.load(str(tmp_path / "labels" / "labels_3d"), {})
+
+
+def _edit(path, change):
+    data = json.loads(path.read_text())
+    change(data)
+    path.write_text(json.dumps(data))
+
+
+def test_ill_typed_fields_and_huge_values_are_one_line(tmp_path):
+    write_scene(tmp_path, n_frames=300)
+    d3 = tmp_path / "labels" / "labels_3d" / f"{SCENE}.json"
+    d2 = tmp_path / "labels" / "labels_2d_pose_stitched_coco" / f"{SCENE}.json"
+    clean3, clean2 = d3.read_text(), d2.read_text()
+    cases = [  # (file, change, message); each was a traceback or a silent change before
+        (d2, lambda d: d.update(images=5), "field 'images' or 'annotations' missing or not a list"),
+        (d2, lambda d: d.update(categories={"keypoints": NAMES}), "field 'categories' is dict"),
+        (d2, lambda d: d["categories"][0].update(keypoints=[1] * 17), r"categories\[0\]\.keypoints \[1, 1"),
+        (d2, lambda d: d["annotations"][0].update(track_id=float("inf")), r"annotations\[0\]: track_id inf"),
+        (d2, lambda d: d["annotations"][0].update(track_id=1.5), r"annotations\[0\]: track_id 1.5; expected an int"),
+        (d2, lambda d: d["annotations"][0]["keypoints"].__setitem__(0, 1e300), r"annotations\[0\]: NaN, inf or"),
+        (d3, lambda d: d["labels"]["000000.pcd"][0]["box"].update(cx=1e300), r"labels\['000000.pcd'\]\[0\]: expected"),
+        (d3, lambda d: d["labels"]["000000.pcd"][0]["box"].update(cx="1.0"), r"labels\['000000.pcd'\]\[0\]: expected"),
+        (d3, lambda d: d["labels"].update({"999999999999.pcd": d["labels"]["000000.pcd"]}), "person-frames; expected at most"),
+        (d3, lambda d: d.update(labels=[]), "field 'labels' missing or not an object"),
+    ]
+    for path, change, message in cases:
+        d3.write_text(clean3)
+        d2.write_text(clean2)
+        _edit(path, change)
+        with pytest.raises(DataError, match=message) as exc:
+            jrdb.load(str(tmp_path), {})
+        assert path.name in str(exc.value) and "\n" not in str(exc.value)
+    d3.write_text(clean3)
+    d2.write_bytes(b"\xef\xbb\xbf" + clean2.encode())  # a BOM: the same data
+    assert jrdb.load(str(tmp_path), {}).train
+    d2.write_text(clean2[:100])
+    with pytest.raises(DataError, match=rf"{SCENE}\.json:1: not valid JSON"):
+        jrdb.load(str(tmp_path), {})
+    with pytest.raises(DataError, match="neighbour_radius=nan: expected a finite number >= 0"):
+        jrdb.load(str(tmp_path), {"neighbour_radius": "nan"})

@@ -28,21 +28,22 @@ is pelvis-relative pixels divided by the median box height in pixels.
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from socialpose_core.datasets import DataError, DatasetSpec, option_bool, option_number
+from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.reader_checks import EXACT_INT, FLOAT32_MAX, fits_float32, json_number, load_json, number
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
 
 NAME = "jrdb"
-VERSION = "1"
+VERSION = "2"  # 2: ill-typed fields, values beyond float32 and frame numbers that span a huge grid refused
+MAX_GRID_CELLS = 5e6  # people x 15 fps frames of one scene (real ones: about 1e6)
 PROTOCOL = Protocol(obs_len=9, pred_len=12, fps=2.5, units="m")
 SOURCE_FPS = 15.0
 STATIC_SCENES = (
@@ -115,12 +116,11 @@ def find_dirs(path: str) -> tuple[Path, Optional[Path]]:
 
 def read_positions(path: Path, problems: Problems) -> dict[int, dict[int, tuple[float, float]]]:
     """person -> frame -> (cx, cy) of the pedestrian boxes."""
-    try:
-        data = json.loads(path.read_text())
-        labels = data["labels"]
-        assert isinstance(labels, dict)
-    except (OSError, ValueError, KeyError, TypeError, AssertionError):
-        raise DataError(f"{path}: expected a JSON object {{\"labels\": {{\"000000.pcd\": [boxes], ...}}}}") from None
+    expected = 'a JSON object {"labels": {"000000.pcd": [boxes], ...}}'
+    data = load_json(path, expected)
+    labels = data.get("labels") if isinstance(data, dict) else None
+    if not isinstance(labels, dict):
+        raise DataError(f"{path}: field 'labels' missing or not an object; expected {expected}")
     out: dict[int, dict[int, tuple[float, float]]] = {}
     for key, boxes in labels.items():
         frame = _frame_of(Path(key).stem)
@@ -132,14 +132,14 @@ def read_positions(path: Path, problems: Problems) -> dict[int, dict[int, tuple[
             where = f"{path}: labels[{key!r}][{i}]"
             try:
                 pid = _label_number(b["label_id"])
-                cx, cy = float(b["box"]["cx"]), float(b["box"]["cy"])
+                cx, cy = json_number(b["box"]["cx"]), json_number(b["box"]["cy"])
             except (KeyError, TypeError, ValueError):
                 problems.bad(where, "expected {\"label_id\": \"pedestrian:N\", \"box\": {\"cx\": .., \"cy\": ..}}",
                              "missing field")
                 continue
-            if pid is None or not (np.isfinite(cx) and np.isfinite(cy)):
-                problems.bad(where, f"expected label_id 'pedestrian:N' and finite cx, cy, got {b.get('label_id')!r}, "
-                                    f"{cx}, {cy}", "bad box")
+            if pid is None or not fits_float32([cx, cy]).all():
+                problems.bad(where, f"expected label_id 'pedestrian:N' and finite cx, cy (|x| <= 3.4e38), got "
+                                    f"{str(b.get('label_id'))[:40]!r}, {cx:g}, {cy:g}", "bad box")
                 continue
             out.setdefault(pid, {})[frame] = (cx, cy)
     return out
@@ -147,15 +147,20 @@ def read_positions(path: Path, problems: Problems) -> dict[int, dict[int, tuple[
 
 def read_keypoints(path: Path, problems: Problems):
     """(person -> frame -> [17, 3] array, box heights) from a JRDB-Pose stitched COCO file."""
-    try:
-        data = json.loads(path.read_text())
-        images, anns = data["images"], data["annotations"]
-    except (OSError, ValueError, KeyError, TypeError):
-        raise DataError(f"{path}: expected a COCO-style JSON with 'images' and 'annotations'") from None
+    expected = "a COCO-style JSON object with lists 'images' and 'annotations'"
+    data = load_json(path, expected)
+    images = data.get("images") if isinstance(data, dict) else None
+    anns = data.get("annotations") if isinstance(data, dict) else None
+    if not isinstance(images, list) or not isinstance(anns, list):
+        raise DataError(f"{path}: field 'images' or 'annotations' missing or not a list; expected {expected}")
     order = list(range(17))
     cats = data.get("categories") or []
+    if not isinstance(cats, list):
+        raise DataError(f"{path}: field 'categories' is {type(cats).__name__}; expected a list of objects")
     names = cats[0].get("keypoints") if cats and isinstance(cats[0], dict) else None
     if names:
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise DataError(f"{path}: categories[0].keypoints {str(names)[:60]}; expected the 17 joint names")
         mapped = [_norm_joint(n) for n in names]
         if len(mapped) != 17 or set(mapped) != set(JOINTS):
             raise DataError(f"{path}: categories[0].keypoints {names} do not name the 17 JRDB-Pose joints {list(JOINTS)}")
@@ -172,35 +177,43 @@ def read_keypoints(path: Path, problems: Problems):
         where = f"{path}: annotations[{i}]"
         try:
             frame = frame_of[a["image_id"]]
-            pid = int(a["track_id"])
-            kp = np.asarray(a["keypoints"], dtype=np.float64)
+            pid = json_number(a["track_id"])
+            kp = np.asarray([json_number(v) for v in a["keypoints"]], dtype=np.float64)
         except (KeyError, TypeError, ValueError):
-            problems.bad(where, "expected image_id (of a listed image), track_id and keypoints", "missing field")
+            problems.bad(where, "expected image_id (of a listed image), a numeric track_id and a list of numbers "
+                                "keypoints", "missing field")
             continue
+        if not (abs(pid) <= EXACT_INT and pid == int(pid)):
+            problems.bad(where, f"track_id {pid:g}; expected an integer of at most 2**53", "bad track id")
+            continue
+        pid = int(pid)
         if kp.size != 51:
             problems.bad(where, f"keypoints has {kp.size} numbers; expected 17 joints x [x, y, v] = 51",
                          "wrong joint count")
             continue
         kp = kp.reshape(17, 3)[order]
-        if not np.isfinite(kp).all():
-            problems.bad(where, "NaN or inf in keypoints; expected pixels and visibility 0/1/2", "NaN")
+        if not fits_float32(kp).all():
+            problems.bad(where, "NaN, inf or |x| > 3.4e38 in keypoints; expected pixels and visibility 0/1/2", "NaN")
             continue
         if frame is None:
             continue
         out.setdefault(pid, {})[frame] = kp
         box = a.get("bbox")
-        if isinstance(box, list) and len(box) == 4 and box[3] and np.isfinite(box[3]):
+        if isinstance(box, list) and len(box) == 4 and type(box[3]) in (int, float) and 0 < box[3] <= FLOAT32_MAX:
             heights.append(float(box[3]))
     return out, heights
 
 
-def scene_tracks(scene: str, pos: dict, kps: dict) -> Optional[Tracks]:
+def scene_tracks(scene: str, pos: dict, kps: dict, where: str = "") -> Optional[Tracks]:
     if not pos:
         return None
     frames = sorted({f for d in pos.values() for f in d})
     f0, f1 = frames[0], frames[-1]
     ids = sorted(pos)
     n, t = len(ids), f1 - f0 + 1
+    if n * t > MAX_GRID_CELLS:  # one wrong frame number would allocate the whole gap
+        raise DataError(f"{where or scene}: frames {f0}..{f1} for {n} people make {n * t:g} person-frames; expected "
+                        f"at most {MAX_GRID_CELLS:g} (a wrong frame number?)")
     positions = np.full((n, t, 2), np.nan)
     pose = np.full((n, t, 17, 2), np.nan)
     jv = np.zeros((n, t, 17), bool)
@@ -233,8 +246,8 @@ def _load(path: str, options: dict) -> Dataset:
     scenes = _list(options, "scenes", STATIC_SCENES)
     test_scenes = set(_list(options, "test_scenes", ()))
     require_pose = option_bool(options, "require_pose", True)
-    stride = option_number(options, "stride", 1, int)
-    radius = option_number(options, "neighbour_radius", None, float)
+    stride = number(options, "stride", 1, int, minimum=1)
+    radius = number(options, "neighbour_radius", None, float, minimum=0)
     problems = Problems(skip_bad_option(options))
     if pose_dir is None:
         raise DataError(f"{path}: no labels/labels_2d_pose_stitched_coco/ folder (JRDB-Pose keypoints)")
@@ -249,7 +262,7 @@ def _load(path: str, options: dict) -> Dataset:
             continue
         kps, h = read_keypoints(f2, problems)
         heights += h
-        tr = scene_tracks(scene, read_positions(f3, problems), kps)
+        tr = scene_tracks(scene, read_positions(f3, problems), kps, str(f3))
         if tr is not None:
             parsed.append(tr)
     if not parsed:
