@@ -123,3 +123,12 @@ def test_values_beyond_float32_and_huge_ids(root):
     f.write_text("\n".join(lines) + "\n")
     with pytest.raises(DataError, match=r"VIRAT_S_000000\.txt:3: frame_num 60, person_id 1e20; expected integers"):
         actev.load(str(root), {})
+
+
+def test_repeated_person_and_frame(root):
+    f = root / "virat_2.5fps_resized_allfeature" / "train" / f"{VIDEO['train']}.txt"
+    lines = f.read_text().splitlines()
+    f.write_text("\n".join(lines + [lines[4].replace(lines[4].split()[2], "777.0")]) + "\n")  # was: last row won
+    with pytest.raises(DataError, match=rf"VIRAT_S_000000\.txt:{len(lines) + 1}: person 1 at frame 60 again "
+                                        r"\(first at line 5\)"):
+        actev.load(str(root), {})

@@ -189,3 +189,9 @@ def test_values_beyond_float32_and_bom(tmp_path):
     np.testing.assert_array_equal(same.train[0].traj, clean.train[0].traj)
     with pytest.raises(DataError, match="stride=0: expected an integer >= 1"):
         h36m.load(str(tmp_path), {"stride": "0"})
+
+
+def test_subject_in_two_splits(tmp_path):
+    _three_subjects(tmp_path)
+    with pytest.raises(DataError, match="--data-opt test: subject S1 is also in train"):  # was: silently test
+        h36m.load(str(tmp_path), {"test": "S9,S1"})

@@ -149,3 +149,21 @@ def test_ill_typed_fields_and_huge_values_are_one_line(tmp_path):
         jrdb.load(str(tmp_path), {})
     with pytest.raises(DataError, match="neighbour_radius=nan: expected a finite number >= 0"):
         jrdb.load(str(tmp_path), {"neighbour_radius": "nan"})
+
+
+def test_repeated_person_and_frame(tmp_path):
+    write_scene(tmp_path, n_frames=300)
+    d3 = tmp_path / "labels" / "labels_3d" / f"{SCENE}.json"
+    d2 = tmp_path / "labels" / "labels_2d_pose_stitched_coco" / f"{SCENE}.json"
+    clean3, clean2 = d3.read_text(), d2.read_text()
+    _edit(d3, lambda d: d["labels"]["000004.pcd"].append({**d["labels"]["000004.pcd"][0], "box": {"cx": 9, "cy": 9}}))
+    with pytest.raises(DataError, match=r"labels\['000004.pcd'\]\[3\]: pedestrian:1 twice in frame"):  # was: last won
+        jrdb.load(str(tmp_path), {})
+    d3.write_text(clean3)
+    _edit(d2, lambda d: d["annotations"].append(d["annotations"][0]))
+    with pytest.raises(DataError, match=r"track 1 twice in image 1000"):
+        jrdb.load(str(tmp_path), {})
+    d2.write_text(clean2)
+    _edit(d2, lambda d: d["images"][5].update(file_name="image_stitched/no_number.jpg"))  # was: pose silently dropped
+    with pytest.raises(DataError, match=r"images\[5\]: expected"):
+        jrdb.load(str(tmp_path), {})

@@ -71,7 +71,7 @@ def find_layout(path: str) -> tuple[Path, dict[str, list[Path]], Optional[Path]]
 
 
 def read_traj(path: Path, problems: Problems) -> np.ndarray:
-    rows = []
+    rows, seen = [], {}
     try:
         lines = text_lines(read_text(path, "rows 'frame_num person_id X Y'"))
     except DataError as e:
@@ -102,6 +102,11 @@ def read_traj(path: Path, problems: Problems) -> np.ndarray:
             problems.bad(where, f"frame_num {parts[0]}, person_id {parts[1]}; expected integers of at most "
                                 f"2**53", "non-integer id")
             continue
+        if (int(fr), int(pid)) in seen:
+            problems.bad(where, f"person {int(pid)} at frame {int(fr)} again (first at line {seen[int(fr), int(pid)]}); "
+                                f"expected one row per person and frame", "repeated person and frame")
+            continue
+        seen[int(fr), int(pid)] = n
         rows.append((int(fr), int(pid), x, y))
     return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
 

@@ -290,6 +290,9 @@ def _load(path: str, options: dict) -> Dataset:
     split_of = {}
     for split in ("train", "val", "test"):
         for s in _subjects(options, split):
+            if s in split_of:  # one subject in two splits is a leak
+                raise DataError(f"--data-opt {split}: subject {s} is also in {split_of[s]}; expected each subject "
+                                f"in one split")
             split_of[s] = split
     problems = Problems(skip_bad_option(options))
     source, files = discover(path, source, acts)

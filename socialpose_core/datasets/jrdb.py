@@ -141,6 +141,10 @@ def read_positions(path: Path, problems: Problems) -> dict[int, dict[int, tuple[
                 problems.bad(where, f"expected label_id 'pedestrian:N' and finite cx, cy (|x| <= 3.4e38), got "
                                     f"{str(b.get('label_id'))[:40]!r}, {cx:g}, {cy:g}", "bad box")
                 continue
+            if frame in out.get(pid, {}):
+                problems.bad(where, f"pedestrian:{pid} twice in frame {key!r}; expected one box per person and frame",
+                             "repeated person and frame")
+                continue
             out.setdefault(pid, {})[frame] = (cx, cy)
     return out
 
@@ -166,11 +170,14 @@ def read_keypoints(path: Path, problems: Problems):
             raise DataError(f"{path}: categories[0].keypoints {names} do not name the 17 JRDB-Pose joints {list(JOINTS)}")
         order = [mapped.index(j) for j in JOINTS]
     frame_of = {}
-    for im in images:
+    for i, im in enumerate(images):
         try:
-            frame_of[im["id"]] = _frame_of(Path(im["file_name"]).stem)
-        except (KeyError, TypeError):
-            problems.bad(f"{path}: images", "expected {\"id\": .., \"file_name\": \".../000123.jpg\"}", "bad image")
+            frame = _frame_of(Path(im["file_name"]).stem)
+            assert frame is not None and im["id"] not in frame_of
+            frame_of[im["id"]] = frame
+        except (KeyError, TypeError, AssertionError):
+            problems.bad(f"{path}: images[{i}]", "expected {\"id\": (not seen before), \"file_name\": "
+                                                 "\".../000123.jpg\"}", "bad image")
     out: dict[int, dict[int, np.ndarray]] = {}
     heights = []
     for i, a in enumerate(anns):
@@ -195,11 +202,17 @@ def read_keypoints(path: Path, problems: Problems):
         if not fits_float32(kp).all():
             problems.bad(where, "NaN, inf or |x| > 3.4e38 in keypoints; expected pixels and visibility 0/1/2", "NaN")
             continue
-        if frame is None:
+        box = a.get("bbox")
+        if box is not None and not (isinstance(box, list) and len(box) == 4 and type(box[3]) in (int, float)
+                                    and 0 <= box[3] <= FLOAT32_MAX):
+            problems.bad(where, f"bbox {str(box)[:60]}; expected [x, y, w, h] with a height >= 0 in pixels", "bad bbox")
+            continue
+        if frame in out.get(pid, {}):
+            problems.bad(where, f"track {pid} twice in image {a['image_id']!r}; expected one pose per person and "
+                                f"image", "repeated person and frame")
             continue
         out.setdefault(pid, {})[frame] = kp
-        box = a.get("bbox")
-        if isinstance(box, list) and len(box) == 4 and type(box[3]) in (int, float) and 0 < box[3] <= FLOAT32_MAX:
+        if box is not None and box[3] > 0:
             heights.append(float(box[3]))
     return out, heights
 
