@@ -174,14 +174,19 @@ def test_binary_file_names_the_line(tmp_path):
         h36m.load(str(tmp_path), {})
 
 
-def test_values_beyond_float32_and_bom(tmp_path):
+def test_values_out_of_range_and_bom(tmp_path):
     _three_subjects(tmp_path)
     clean = h36m.load(str(tmp_path), {})
     f = tmp_path / "S1" / "walking_1.txt"
     lines = f.read_text().splitlines()
     lines[7] = "1e300," + lines[7].split(",", 1)[1]
     f.write_text("\n".join(lines) + "\n")
-    with pytest.raises(DataError, match=r"walking_1\.txt:8: column 1 is 1e300; expected 99 finite numbers"):
+    # finite in float64, inf in a float32 scene (was: the frame silently missing)
+    with pytest.raises(DataError, match=r"walking_1\.txt:8: joint positions beyond 1e5 m"):
+        h36m.load(str(tmp_path), {})
+    lines[7] = "1," + ",".join(["0"] * 50 + ["nan"] + ["0"] * 47)
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"walking_1\.txt:8: column 52 is nan; expected 99 finite numbers"):
         h36m.load(str(tmp_path), {})
     write_txt(f, walk())
     f.write_bytes(b"\xef\xbb\xbf" + f.read_bytes())  # a BOM: the same data

@@ -172,8 +172,8 @@ def test_huge_ids_strings_and_values_as_written(tmp_path):
     rows = json.loads(f.read_text())
     rows[3][1] = 1e300  # was reported as person -9223372036854775808
     f.write_text(json.dumps(rows))
-    with pytest.raises(DataError, match=r"seq_9\.json: row 3: NaN, inf or \|x\| > 3.4e38 in the row; "
-                                        r"expected .*, got \[1, 1e\+300, 3,") as exc:
+    with pytest.raises(DataError, match=r"seq_9\.json: row 3: frame and person id must be integers of at most "
+                                        r"2\*\*53; expected .*, got \[1, 1e\+300, 3,") as exc:
         jta.load(str(tmp_path), {})
     assert "-9223372036854775808" not in str(exc.value)
     rows[3][1] = 1e20  # within float32, not an exact int64 id
@@ -183,12 +183,12 @@ def test_huge_ids_strings_and_values_as_written(tmp_path):
         jta.load(str(tmp_path), {})
     text = json.dumps(rows).replace("1e+20", "1" + "0" * 400, 1)  # an integer literal beyond float64
     f.write_text(text)
-    with pytest.raises(DataError, match=r"row 3: NaN, inf or \|x\| > 3.4e38 in the row"):
+    with pytest.raises(DataError, match=r"row 3: NaN, inf or a coordinate beyond 1e15 px / 1e5 m in the row"):
         jta.load(str(tmp_path), {})
     rows[3][1] = 10
     rows[4][5] = 1e300  # finite in float64, inf in a float32 scene
     f.write_text(json.dumps(rows))
-    with pytest.raises(DataError, match=r"row 4: NaN, inf or \|x\| > 3.4e38"):
+    with pytest.raises(DataError, match=r"row 4: NaN, inf or a coordinate beyond 1e15 px / 1e5 m"):
         jta.load(str(tmp_path), {})
     rows[4][5] = "1.5"
     f.write_text(json.dumps(rows))

@@ -34,7 +34,8 @@ import numpy as np
 from socialpose_core import restricted_pickle
 from socialpose_core.datasets import DataError, DatasetSpec
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
-from socialpose_core.datasets.reader_checks import EXACT_INT, fits_float32, number, read_text, split_where, text_lines
+from socialpose_core.datasets.reader_checks import (EXACT_INT, PIXEL_LIMIT, number, read_text, split_where,
+                                                    text_lines, within)
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 
@@ -92,11 +93,11 @@ def read_traj(path: Path, problems: Problems) -> np.ndarray:
         except ValueError:
             problems.bad(where, f"expected numbers 'frame_num person_id X Y', got {line.strip()!r}", "non-numeric")
             continue
-        bad = [name for name, v in zip(("frame_num", "person_id", "X", "Y"), (fr, pid, x, y))
-               if not fits_float32(v)]
-        if bad:
-            problems.bad(where, f"{bad[0]} is {parts[('frame_num', 'person_id', 'X', 'Y').index(bad[0])]}; "
-                                f"expected finite 'frame_num person_id X Y' (|x| <= 3.4e38)", "NaN or out of range")
+        ok = (np.isfinite(fr), np.isfinite(pid), within(x, PIXEL_LIMIT), within(y, PIXEL_LIMIT))
+        if not all(ok):
+            i = ok.index(False)
+            problems.bad(where, f"{('frame_num', 'person_id', 'X', 'Y')[i]} is {parts[i]}; expected finite "
+                                f"'frame_num person_id X Y' with pixels |X|, |Y| <= 4e5", "NaN or out of range")
             continue
         if fr != int(fr) or pid != int(pid) or abs(fr) > EXACT_INT or abs(pid) > EXACT_INT:
             problems.bad(where, f"frame_num {parts[0]}, person_id {parts[1]}; expected integers of at most "
@@ -139,16 +140,18 @@ def read_kp(path: Path, problems: Problems) -> dict[tuple[int, int], np.ndarray]
             problems.bad(where, "expected keys '{frame_num}_{person_id}'", "bad key")
             continue
         try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            problems.bad(where, "expected a [17, 3] array of 'X Y logit'", "not an array")
+            arr = np.asarray(value)
+            assert arr.dtype.kind in "biuf"  # not strings, objects or complex numbers
+            arr = arr.astype(np.float64)
+        except (TypeError, ValueError, AssertionError):
+            problems.bad(where, "expected a [17, 3] array of real numbers 'X Y logit'", "not an array")
             continue
         if arr.shape != (17, 3):
             problems.bad(where, f"keypoints of shape {list(arr.shape)}; expected [17, 3] (COCO joints x 'X Y logit')",
                          "wrong joint count")
             continue
-        if not fits_float32(arr).all():
-            problems.bad(where, "NaN, inf or |x| > 3.4e38 in the keypoints; expected pixels and a logit", "NaN")
+        if not (np.isfinite(arr).all() and within(arr[:, :2], PIXEL_LIMIT).all()):
+            problems.bad(where, "NaN, inf or |x| > 4e5 in the keypoints; expected pixels and a logit", "NaN")
             continue
         out[(int(fr), int(pid))] = arr
     return out

@@ -39,8 +39,8 @@ import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, split_indices, with_warning
-from socialpose_core.datasets.reader_checks import (fits_float32, number, protocol, read_text, split_where,
-                                                    text_lines)
+from socialpose_core.datasets.reader_checks import (PIXEL_LIMIT, number, protocol, read_text, split_where,
+                                                    text_lines, within)
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 
@@ -141,7 +141,7 @@ def parse_bvh(path: Path) -> BVH:
                 continue
             try:
                 offsets[-1] = [float(v) for v in tok[1:4]]
-                assert len(tok) >= 4 and fits_float32(offsets[-1]).all()
+                assert len(tok) >= 4 and np.isfinite(offsets[-1]).all()
             except (ValueError, AssertionError):
                 raise DataError(f"{w}: OFFSET {' '.join(tok[1:])}; expected three finite numbers") from None
         elif tok[0] == "CHANNELS":
@@ -306,11 +306,11 @@ def clip_tracks(path: Path, options: dict) -> Tracks:
     traj = world[:, root, :2]
     valid = np.ones((1, f), bool)
     px, ok = project(joints, np.ones(joints.shape[:2], bool))
-    fits = fits_float32(world).all((1, 2)) & (fits_float32(px).all(-1) | ~ok).all(-1)
+    fits = within(world).all((1, 2)) & (within(px, PIXEL_LIMIT).all(-1) | ~ok).all(-1)
     if not fits.all():
         r = int(np.flatnonzero(~fits)[0])
-        raise DataError(f"{path}:{bvh.frame_lines[r]}: joint positions beyond float32 range (|x| > 3.4e38) at "
-                        f"scale {scale:g} m per unit; expected motion values of a plausible size")
+        raise DataError(f"{path}:{bvh.frame_lines[r]}: joint positions beyond 1e5 m (or pixels beyond 4e5) at scale "
+                        f"{scale:g} m per unit; expected motion values of a plausible size")
     return Tracks(frames=np.arange(f) * bvh.frame_time, positions=traj[None].astype(np.float32), valid=valid,
                   agent_ids=[path.stem], pose3d=joints[None].astype(np.float32), pose2d=px[None],
                   joint_valid2d=ok[None], skeleton3d="h36m_17", skeleton2d="h36m_17", fps=bvh.fps, name=path.stem)

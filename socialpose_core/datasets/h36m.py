@@ -47,7 +47,7 @@ import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
-from socialpose_core.datasets.reader_checks import fits_float32, number, read_text, split_where, text_lines
+from socialpose_core.datasets.reader_checks import number, read_text, split_where, text_lines, within
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 
@@ -188,11 +188,11 @@ def read_expmap(path: Path, problems: Problems) -> tuple[np.ndarray, list[int]]:
             problems.bad(f"{path}:{n}", f"column {col + 1} is {parts[col].strip()[:20]!r}; expected 99 numbers",
                          "non-numeric value")
             continue
-        fits = fits_float32(vals)
+        fits = np.isfinite(vals)
         if not fits.all():
             col = int(np.flatnonzero(~fits)[0])
-            problems.bad(f"{path}:{n}", f"column {col + 1} is {parts[col].strip()}; expected 99 finite numbers "
-                                        f"(|x| <= 3.4e38)", "NaN or out of range")
+            problems.bad(f"{path}:{n}", f"column {col + 1} is {parts[col].strip()}; expected 99 finite numbers",
+                         "NaN or out of range")
             continue
         rows.append(vals)
         numbers.append(n)
@@ -312,9 +312,9 @@ def _load(path: str, options: dict) -> Dataset:
             root = integrate_root_deltas(ch) if mode == "delta" else (None, None)
             with np.errstate(over="ignore", invalid="ignore"):
                 joints = forward_kinematics(ch, *root) @ Y_UP_TO_Z_UP.T / 1000.0
-            fits = fits_float32(joints).all((1, 2))
+            fits = within(joints).all((1, 2))
             if not fits.all():
-                problems.bad(f"{p}:{lines[int(np.flatnonzero(~fits)[0])]}", f"joint positions beyond float32 range "
+                problems.bad(f"{p}:{lines[int(np.flatnonzero(~fits)[0])]}", f"joint positions beyond 1e5 m "
                              f"(root {mode}); expected millimetres of a plausible size", "out of range")
                 continue
         else:

@@ -36,7 +36,7 @@ import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
-from socialpose_core.datasets.reader_checks import EXACT_INT, FLOAT32_MAX, fits_float32, json_number, load_json, number
+from socialpose_core.datasets.reader_checks import EXACT_INT, PIXEL_LIMIT, json_number, load_json, number, within
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
@@ -137,8 +137,8 @@ def read_positions(path: Path, problems: Problems) -> dict[int, dict[int, tuple[
                 problems.bad(where, "expected {\"label_id\": \"pedestrian:N\", \"box\": {\"cx\": .., \"cy\": ..}}",
                              "missing field")
                 continue
-            if pid is None or not fits_float32([cx, cy]).all():
-                problems.bad(where, f"expected label_id 'pedestrian:N' and finite cx, cy (|x| <= 3.4e38), got "
+            if pid is None or not within([cx, cy]).all():
+                problems.bad(where, f"expected label_id 'pedestrian:N' and finite cx, cy (|x| <= 1e5 m), got "
                                     f"{str(b.get('label_id'))[:40]!r}, {cx:g}, {cy:g}", "bad box")
                 continue
             if frame in out.get(pid, {}):
@@ -199,12 +199,12 @@ def read_keypoints(path: Path, problems: Problems):
                          "wrong joint count")
             continue
         kp = kp.reshape(17, 3)[order]
-        if not fits_float32(kp).all():
-            problems.bad(where, "NaN, inf or |x| > 3.4e38 in keypoints; expected pixels and visibility 0/1/2", "NaN")
+        if not (np.isfinite(kp).all() and within(kp[:, :2], PIXEL_LIMIT).all()):
+            problems.bad(where, "NaN, inf or |x| > 4e5 in keypoints; expected pixels and visibility 0/1/2", "NaN")
             continue
         box = a.get("bbox")
         if box is not None and not (isinstance(box, list) and len(box) == 4 and type(box[3]) in (int, float)
-                                    and 0 <= box[3] <= FLOAT32_MAX):
+                                    and 0 <= box[3] <= PIXEL_LIMIT):
             problems.bad(where, f"bbox {str(box)[:60]}; expected [x, y, w, h] with a height >= 0 in pixels", "bad bbox")
             continue
         if frame in out.get(pid, {}):

@@ -39,7 +39,7 @@ import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
-from socialpose_core.datasets.reader_checks import EXACT_INT, fits_float32, load_json, number
+from socialpose_core.datasets.reader_checks import EXACT_INT, PIXEL_LIMIT, load_json, number, within
 from socialpose_core.datasets.tracks import Tracks, balance, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 from socialpose_core.skeletons import get_skeleton
@@ -53,6 +53,9 @@ SPLITS = ("train", "val", "test")
 COLUMNS = "[frame, person_id, joint_type, x2D, y2D, x3D, y3D, z3D, occluded, self_occluded]"
 ANKLES = (18, 21)  # right_ankle, left_ankle
 HEAD_TOP = 0
+# a joint just in front of or behind the camera projects to millions of pixels (JTA writes such
+# values): beyond PIXEL_LIMIT its 2D keypoint is missing; beyond this the row is not plausible
+MAX_PIXELS_WRITTEN = 1e15
 
 OPTIONS = {
     "static": "auto (default): keep sequences whose ground plane stays put; all: keep every sequence",
@@ -149,12 +152,12 @@ def parse_matrix(path: Path, problems: Problems) -> np.ndarray:
         index = np.arange(len(mat))  # row numbers are approximate after skipping; messages above are exact
     else:
         index = np.arange(len(mat))
-    bad = ~fits_float32(mat).all(1)
+    bad = ~(np.isfinite(mat).all(1) & within(mat[:, 3:5], MAX_PIXELS_WRITTEN).all(1) & within(mat[:, 5:8]).all(1))
     jt = mat[:, 2]
     bad_joint = ~bad & ((jt != np.round(jt)) | (jt < 0) | (jt >= NUM_JOINTS))
     ids = mat[:, :2]
     bad_ids = ~bad & ((ids != np.round(ids)) | (np.abs(ids) > EXACT_INT)).any(1)
-    for mask, why, reason in ((bad, "NaN, inf or |x| > 3.4e38 in the row", "NaN"),
+    for mask, why, reason in ((bad, "NaN, inf or a coordinate beyond 1e15 px / 1e5 m in the row", "NaN"),
                               (bad_joint, f"joint type must be an integer 0..{NUM_JOINTS - 1}", "bad joint type"),
                               (bad_ids, "frame and person id must be integers of at most 2**53", "bad frame or id")):
         for i in np.flatnonzero(mask)[:1000]:
@@ -211,6 +214,7 @@ def matrix_to_tracks(path: Path, mat: np.ndarray, problems: Problems, occluded: 
     valid = present & ~dup & ~partial
     p3[~valid] = np.nan
     p2[~valid] = np.nan
+    p2[~within(p2, PIXEL_LIMIT).all(-1)] = np.nan  # at or behind the camera plane: no pixel to speak of
     jv = np.broadcast_to(valid[..., None], occ.shape).copy()
     if occluded == "drop":
         jv &= ~occ
@@ -346,7 +350,7 @@ def _load(path: str, files: dict[str, list[Path]], opts: _Opts) -> Dataset:
             parsed.append((split, p.stem, dict(
                 frames=arrays["frames"], positions=positions, valid=valid, agent_ids=[int(i) for i in arrays["ids"]],
                 pose3d=world, joint_valid3d=arrays["joint_valid"], pose2d=arrays["pose2d"],
-                joint_valid2d=arrays["joint_valid"].copy(), skeleton3d="jta_22", skeleton2d="jta_22",
+                joint_valid2d=arrays["joint_valid"] & np.isfinite(arrays["pose2d"]).all(-1), skeleton3d="jta_22", skeleton2d="jta_22",
                 fps=SOURCE_FPS, name=p.stem)))
     if opts.sequences is not None:
         missing = sorted(opts.sequences - {p.stem for ps in files.values() for p in ps})

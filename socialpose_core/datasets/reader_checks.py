@@ -11,8 +11,11 @@ survive the float32 cast of a scene.
 - ``load_json``: a JSON file as Python data; an integer literal too long for a float64 becomes
   ``inf`` (refused by the readers' range checks, never an OverflowError), deep nesting and syntax
   errors become one DataError line with the file and line;
-- ``FLOAT32_MAX`` / ``fits_float32``: a coordinate that is finite in float64 but not in float32
-  would turn into ``inf`` in a scene and silently mark the agent missing.
+- ``COORD_LIMIT`` / ``PIXEL_LIMIT`` / ``within``: positions and keypoints of at most 1e5 m or
+  4e5 px in magnitude (2D keypoints of a joint just in front of a camera reach 1e5 px). A scene refuses coordinates beyond ``scene.MAX_COORD`` (1e6) with a SceneError that
+  names no file, and a value finite in float64 but not in float32 (1e300) turned into ``inf`` and
+  silently marked the agent missing; the limits leave room for the pelvis-relative and rotated
+  values the readers derive from the raw ones.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ import numpy as np
 from socialpose_core.datasets import DataError, option_number
 from socialpose_core.scene import Protocol
 
-FLOAT32_MAX = float(np.finfo(np.float32).max)
+COORD_LIMIT = 1e5  # metres
+PIXEL_LIMIT = 4e5  # pixels
 EXACT_INT = 2 ** 53  # frame numbers and ids above this are not exact in float64
 _LINE_BREAK = re.compile(r"\r\n|\r|\n")
 
@@ -118,6 +122,6 @@ def json_number(value) -> float:
     return float(value)
 
 
-def fits_float32(values) -> np.ndarray:
-    """Elementwise: finite and within float32 range (NaN, inf and |x| > 3.4e38 are False)."""
-    return np.abs(np.asarray(values, dtype=np.float64)) <= FLOAT32_MAX
+def within(values, limit: float = COORD_LIMIT) -> np.ndarray:
+    """Elementwise |x| <= limit (NaN and inf are False)."""
+    return np.abs(np.asarray(values, dtype=np.float64)) <= limit

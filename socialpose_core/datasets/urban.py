@@ -31,7 +31,7 @@ import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
-from socialpose_core.datasets.reader_checks import fits_float32, json_number, load_json, number, split_where
+from socialpose_core.datasets.reader_checks import json_number, load_json, number, split_where, within
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import CYCLIST, PEDESTRIAN, Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
@@ -109,8 +109,8 @@ def _coords(value, length: int, where: str, field: str, allow_null: bool) -> np.
             out[i] = [json_number(c) for c in v]
         except TypeError:
             raise ValueError(f"{field}[{i}]: expected 3 numbers, got {str(v)[:60]}") from None
-        if not (fits_float32(out[i]) | np.isnan(out[i])).all():
-            raise ValueError(f"{field}[{i}]: {str(v)[:60]}; expected metres within float32 range (|x| <= 3.4e38)")
+        if not (within(out[i]) | np.isnan(out[i])).all():
+            raise ValueError(f"{field}[{i}]: {str(v)[:60]}; expected metres, |x| <= 1e5")
     return out
 
 
