@@ -162,7 +162,7 @@ def test_hostile_values_are_one_line_each(tmp_path):
     cases = [
         ({"vru_type": ["ped"]}, r"vru_type \['ped'\]: expected 'ped' or 'bike'"),  # was: TypeError unhashable
         ({"head_smoothed": [[1e300, 0, 1.7]] + good["head_smoothed"][1:]},
-         r"head_smoothed\[0\]: \[1e\+300, 0, 1.7\]; expected metres within float32"),  # was: silently missing
+         r"head_smoothed\[0\]: \[1e\+300, 0, 1.7\]; expected metres, \|x\| <= 1e5"),  # was: silently missing
         ({"head_smoothed": [["1", 0, 1.7]] + good["head_smoothed"][1:]}, r"head_smoothed\[0\]: expected 3 numbers"),
         ({"timestamps": ["0"] + good["timestamps"][1:]}, "timestamps: expected a list of numbers"),
     ]
