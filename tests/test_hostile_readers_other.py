@@ -147,6 +147,11 @@ def same_scenes(a, b) -> bool:
     return True
 
 
+# errors about a file as a whole, where no one line is at fault
+FILE_LEVEL = ("empty file", "no joint for h36m_17", "no MOTION section", "no ROOT joint", "motion lines; 'Frames:",
+              "MOTION without")
+
+
 def check(name, roots, root, changed: Path, options, kind: str, line: int | None = None):
     """kind: 'same' (the data must not change), 'strict' (error, the clean scenes or a skip report)
     or 'any' (anything but a crash)."""
@@ -154,7 +159,8 @@ def check(name, roots, root, changed: Path, options, kind: str, line: int | None
     if status == "error":
         assert changed.name in out or str(root) in out or "--data-opt" in out, f"names no file: {out}"
         if line is not None and changed.name in out and kind != "any":
-            assert re.search(re.escape(changed.name) + r":\d+: ", out) or "empty file" in out, f"no line: {out}"
+            assert re.search(re.escape(changed.name) + r":\d+: ", out) or any(m in out for m in FILE_LEVEL), \
+                f"no line: {out}"
         assert kind != "same", f"a change that keeps the data was refused: {out}"
         return
     if kind == "same":
