@@ -167,7 +167,7 @@ def test_values_beyond_float32_bom_and_line_breaks(tmp_path):
     clean = bvh.load(str(f), {})
     lines = f.read_text().splitlines()
     motion = lines.index("MOTION")
-    lines[motion + 5] = lines[motion + 5].replace("0 0 0 0 0 0 ", "0 0 1e300 0 0 0 ", 1)  # finite, not in float32 (was: inf, silently missing)
+    lines[motion + 5] = lines[motion + 5].replace("0 0 0 0 0 0 ", "0 0 1e300 0 0 0 ", 1)  # was: inf, silently missing
     f.write_text("\n".join(lines) + "\n")
     with pytest.raises(DataError, match=rf"c\.bvh:{motion + 6}: joint positions beyond 1e5 m"):
         bvh.load(str(f), {})

@@ -131,7 +131,8 @@ def test_ill_typed_fields_and_huge_values_are_one_line(tmp_path):
         (d2, lambda d: d["annotations"][0]["keypoints"].__setitem__(0, 1e300), r"annotations\[0\]: NaN, inf or"),
         (d3, lambda d: d["labels"]["000000.pcd"][0]["box"].update(cx=1e300), r"labels\['000000.pcd'\]\[0\]: expected"),
         (d3, lambda d: d["labels"]["000000.pcd"][0]["box"].update(cx="1.0"), r"labels\['000000.pcd'\]\[0\]: expected"),
-        (d3, lambda d: d["labels"].update({"999999999999.pcd": d["labels"]["000000.pcd"]}), "person-frames; expected at most"),
+        (d3, lambda d: d["labels"].update({"999999999999.pcd": d["labels"]["000000.pcd"]}),
+         "person-frames; expected at most"),
         (d3, lambda d: d.update(labels=[]), "field 'labels' missing or not an object"),
     ]
     for path, change, message in cases:

@@ -104,8 +104,9 @@ def read_traj(path: Path, problems: Problems) -> np.ndarray:
                                 f"2**53", "non-integer id")
             continue
         if (int(fr), int(pid)) in seen:
-            problems.bad(where, f"person {int(pid)} at frame {int(fr)} again (first at line {seen[int(fr), int(pid)]}); "
-                                f"expected one row per person and frame", "repeated person and frame")
+            problems.bad(where, f"person {int(pid)} at frame {int(fr)} again (first at line "
+                                f"{seen[int(fr), int(pid)]}); expected one row per person and frame",
+                         "repeated person and frame")
             continue
         seen[int(fr), int(pid)] = n
         rows.append((int(fr), int(pid), x, y))

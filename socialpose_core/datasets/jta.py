@@ -350,7 +350,8 @@ def _load(path: str, files: dict[str, list[Path]], opts: _Opts) -> Dataset:
             parsed.append((split, p.stem, dict(
                 frames=arrays["frames"], positions=positions, valid=valid, agent_ids=[int(i) for i in arrays["ids"]],
                 pose3d=world, joint_valid3d=arrays["joint_valid"], pose2d=arrays["pose2d"],
-                joint_valid2d=arrays["joint_valid"] & np.isfinite(arrays["pose2d"]).all(-1), skeleton3d="jta_22", skeleton2d="jta_22",
+                joint_valid2d=arrays["joint_valid"] & np.isfinite(arrays["pose2d"]).all(-1),
+                skeleton3d="jta_22", skeleton2d="jta_22",
                 fps=SOURCE_FPS, name=p.stem)))
     if opts.sequences is not None:
         missing = sorted(opts.sequences - {p.stem for ps in files.values() for p in ps})

@@ -12,10 +12,11 @@ survive the float32 cast of a scene.
   ``inf`` (refused by the readers' range checks, never an OverflowError), deep nesting and syntax
   errors become one DataError line with the file and line;
 - ``COORD_LIMIT`` / ``PIXEL_LIMIT`` / ``within``: positions and keypoints of at most 1e5 m or
-  4e5 px in magnitude (2D keypoints of a joint just in front of a camera reach 1e5 px). A scene refuses coordinates beyond ``scene.MAX_COORD`` (1e6) with a SceneError that
-  names no file, and a value finite in float64 but not in float32 (1e300) turned into ``inf`` and
-  silently marked the agent missing; the limits leave room for the pelvis-relative and rotated
-  values the readers derive from the raw ones.
+  4e5 px in magnitude (2D keypoints of a joint just in front of a camera reach 1e5 px). A scene
+  refuses coordinates beyond ``scene.MAX_COORD`` (1e6) with a SceneError that names no file, and
+  a value finite in float64 but not in float32 (1e300) turned into ``inf`` and silently marked
+  the agent missing; the limits leave room for the pelvis-relative and rotated values the readers
+  derive from the raw ones.
 """
 
 from __future__ import annotations
@@ -100,7 +101,8 @@ def load_json(path: Path, expected: str):
     try:
         return json.loads(text, parse_int=_int_or_float)
     except json.JSONDecodeError as e:
-        raise DataError(f"{path}:{e.lineno}: not valid JSON ({e.msg} at column {e.colno}); expected {expected}") from None
+        raise DataError(f"{path}:{e.lineno}: not valid JSON ({e.msg} at column {e.colno}); "
+                        f"expected {expected}") from None
     except RecursionError:
         raise DataError(f"{path}: JSON nested too deeply to read; expected {expected}") from None
     except ValueError as e:  # e.g. an integer literal beyond Python's digit limit
