@@ -87,8 +87,6 @@ def test_mutated_array_pickles_are_errors_never_crashes():
 
 
 def test_plain_data_arrays_only():
-    import pickle
-
     # an array state whose bytes do not match its shape, an object array, a structured dtype
     class Fake:
         def __init__(self, state):
@@ -97,7 +95,7 @@ def test_plain_data_arrays_only():
         def __reduce__(self):
             return np.ndarray.__reduce__(np.zeros(0))[0], (np.ndarray, (0,), b"b"), self.state
 
-    short = pickle.dumps(Fake((1, (1000,), np.dtype("f8"), False, b"\0" * 8)), protocol=2)
+    short = rp.dumps(Fake((1, (1000,), np.dtype("f8"), False, b"\0" * 8)), protocol=2)
     with pytest.raises(rp.RestrictedPickleError, match=r"shape \[1000\] and dtype float64 with 8 bytes; it needs 8000"):
         rp.loads(short, source="s.p")
     with pytest.raises(rp.RestrictedPickleError, match="dtype 'O8'; only bool, integer, float"):
