@@ -150,6 +150,11 @@ def test_ill_typed_fields_and_huge_values_are_one_line(tmp_path):
         jrdb.load(str(tmp_path), {})
     with pytest.raises(DataError, match="neighbour_radius=nan: expected a finite number >= 0"):
         jrdb.load(str(tmp_path), {"neighbour_radius": "nan"})
+    with pytest.raises(DataError, match="is not a scene name"):  # was: OSError, file name too long
+        jrdb.load(str(tmp_path), {"scenes": "1" * 400})
+    d2.write_text(json.dumps({**json.loads(clean2), "annotations": []}))
+    with pytest.raises(DataError, match="field 'annotations' is empty"):  # was: scenes without any pose
+        jrdb.load(str(tmp_path), {"require_pose": "false"})
 
 
 def test_repeated_person_and_frame(tmp_path):

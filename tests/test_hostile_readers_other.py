@@ -347,8 +347,9 @@ def apply_json_change(path: Path, change, optional_keys: set, strict_list_delete
         _, _, node = _walk(data, change[1], want_container=True)
         if not isinstance(node, dict):
             return None
+        # where the keys are data (JRDB's '000123.pcd' frames) a new key is a bad entry, elsewhere ignored
+        kind = "strict" if node and all(re.fullmatch(r"\d+(\.\w+)?", str(k)) for k in node) else "same"
         node["unexpected_extra_key"] = [1, "x", None]
-        kind = "same"
     else:
         parent, key, _ = _walk(data, change[1])
         if parent is None:

@@ -157,6 +157,8 @@ def read_keypoints(path: Path, problems: Problems):
     anns = data.get("annotations") if isinstance(data, dict) else None
     if not isinstance(images, list) or not isinstance(anns, list):
         raise DataError(f"{path}: field 'images' or 'annotations' missing or not a list; expected {expected}")
+    if not anns:  # a JRDB-Pose file holds the poses of its scene; none at all is a broken file
+        raise DataError(f"{path}: field 'annotations' is empty; expected the scene's 2D poses")
     order = list(range(17))
     cats = data.get("categories") or []
     if not isinstance(cats, list):
@@ -251,7 +253,12 @@ def _cut(tr: Tracks, a: int, b: int) -> Tracks:
 
 def _list(options, key, default):
     v = options.get(key)
-    return tuple(default) if v is None else tuple(s.strip() for s in v.split(",") if s.strip())
+    out = tuple(default) if v is None else tuple(s.strip() for s in v.split(",") if s.strip())
+    bad = [s for s in out if not re.fullmatch(r"[\w.-]{1,200}", s)]
+    if bad:  # a name is also a file name: one of 400 characters made Path.exists raise OSError
+        raise DataError(f"--data-opt {key}={str(v)[:60]}: {bad[0][:40]!r} is not a scene name; expected names "
+                        f"like bytes-cafe-2019-02-07_0")
+    return out
 
 
 def _load(path: str, options: dict) -> Dataset:
