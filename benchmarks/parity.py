@@ -12,11 +12,12 @@ They are imported from there at run time; none of their code is copied here. For
 reference model is built with its published configuration (Trajnet++ README runs; the AutoBots
 README's TrajNet++ command) and its own initialisation under a fixed seed; ``map_lstm`` and
 ``map_autobot`` set every parameter of ours from the reference's by name and shape (the few that
-have no counterpart, or none that matters, are named in their docstrings). The same real Trajnet++ scenes are given to both, in
-each one's input format and in the same coordinates (ours: the primary at the origin, heading +x),
-in eval mode without sampling; the outputs compared are the predicted positions (AutoBots: each
-mode's means, scales, correlations and the mode prior). Results: benchmarks/parity.md and
-benchmarks/results/parity.json.
+have no counterpart, or none that matters, are named in their docstrings). The same real Trajnet++
+scenes are given to both, in each one's input format and in the same coordinates (ours: the
+primary at the origin, heading +x), in eval mode without sampling; the outputs compared are the
+predicted positions (AutoBots: each mode's means, scales, correlations and the mode prior). Also
+compared: the LSTMs' teacher-forced training forward and AutoBots' training loss terms. Results:
+benchmarks/parity.md and benchmarks/results/parity.json.
 
 Scene selection is the reference's, done here on both sides alike: the Trajnet++ LSTMs keep the
 pedestrians that come within 6 m of the primary (``drop_distant``); AutoBots keeps the 6 nearest
@@ -91,7 +92,8 @@ def import_trajnetpp(root: Path):
     """trajnetbaselines.lstm's ``lstm`` and ``gridbased_pooling`` modules from ``root``."""
     base = root / "trajnetbaselines"
     if not (base / "lstm" / "lstm.py").is_file():
-        raise ParityError(f"{base / 'lstm' / 'lstm.py'} not found: clone vita-epfl/trajnetplusplusbaselines into {root}")
+        raise ParityError(f"{base / 'lstm' / 'lstm.py'} not found: clone vita-epfl/trajnetplusplusbaselines "
+                          f"into {root}")
     os.environ.setdefault("MPLBACKEND", "Agg")
     try:
         import trajnetplusplustools  # noqa: F401
@@ -112,12 +114,12 @@ def import_trajnetpp(root: Path):
 
 
 def import_autobots(root: Path):
-    """AutoBots' ``models.autobot_joint`` module from ``root``."""
+    """AutoBots' ``models.autobot_joint`` and ``utils.train_helpers`` (its losses) from ``root``."""
     if not (root / "models" / "autobot_joint.py").is_file():
         raise ParityError(f"{root / 'models' / 'autobot_joint.py'} not found: clone roggirg/AutoBots into {root}")
     sys.path.insert(0, str(root))
     try:
-        return importlib.import_module("models.autobot_joint")
+        return (importlib.import_module("models.autobot_joint"), importlib.import_module("utils.train_helpers"))
     except Exception as exc:  # noqa: BLE001
         raise ParityError(f"importing models.autobot_joint from {root}: {type(exc).__name__}: {exc}") from None
     finally:
@@ -128,7 +130,8 @@ def import_autobots(root: Path):
 
 
 def load_scenes(data: Path, per_file: int) -> list:
-    """The first ``per_file`` scenes (by scene number) of each of FILES, with at least 2 agents."""
+    """The first ``per_file`` scenes (by scene number) of each of FILES with at least 2 agents, then
+    the same scenes ``spaced``."""
     from socialpose_core.datasets.trajnetpp import load
 
     scenes = []
@@ -139,18 +142,38 @@ def load_scenes(data: Path, per_file: int) -> list:
         ds = load(path, {})
         every = sorted(ds.train + ds.val + ds.test, key=lambda s: int(s.meta.scene_id.rsplit("/", 1)[1]))
         scenes += [s for s in every if s.num_agents >= 2][:per_file]
-    return scenes
+    spaced_scenes = [spaced(s) for s in scenes]
+    return scenes + [s for s in spaced_scenes if s.num_agents >= 2]
 
 
-def min_distance(scene) -> np.ndarray:
-    """[N] each agent's smallest distance to the primary over the observed frames both are known.
+def spaced(scene, gap: float = 1.0):
+    """The scene with fewer pedestrians, so that none of the reference grid's special cases (GridAudit)
+    arises at the observed frames: the primary, then (nearest first) each neighbour observed at every
+    observed frame that stays at least ``gap`` metres (in x or y) from every agent kept so far, at
+    every frame both are known. Two agents that far apart never share a 0.6 m cell."""
+    import attrs
 
-    The references measure it over the whole window of a training scene; at prediction the future
-    is unknown and ours (socialpose_core/neighbours.py) uses the observed frames, so the scenes
-    here are selected that way and our model's own rule keeps every agent of them."""
     obs = scene.meta.protocol.obs_len
-    d = np.linalg.norm(scene.traj[:, :obs] - scene.traj[:1, :obs], axis=-1)
-    return np.where(scene.valid[:, :obs] & scene.valid[:1, :obs], d, np.inf).min(axis=1)
+    keep = [0]
+    for j in np.argsort(min_distance(scene), kind="stable"):
+        if j == 0 or not scene.valid[j, :obs].all():
+            continue
+        both = scene.valid[keep] & scene.valid[j]
+        apart = np.abs(scene.traj[keep] - scene.traj[j]).max(-1) >= gap
+        if (apart | ~both).all():
+            keep.append(int(j))
+    out = keep_agents(scene, sorted(keep))
+    return attrs.evolve(out, meta=attrs.evolve(scene.meta, scene_id=f"{scene.meta.scene_id}/spaced"))
+
+
+def min_distance(scene, training: bool = False) -> np.ndarray:
+    """[N] each agent's smallest distance to the primary over the frames both are known: the whole
+    window for a training scene (as the references' trainers select), the observed frames for
+    prediction (the future is unknown) — the two cases of ours (socialpose_core/neighbours.py), so
+    that our model's own rule keeps every agent of the scenes selected here."""
+    t = scene.traj.shape[1] if training else scene.meta.protocol.obs_len
+    d = np.linalg.norm(scene.traj[:, :t] - scene.traj[:1, :t], axis=-1)
+    return np.where(scene.valid[:, :t] & scene.valid[:1, :t], d, np.inf).min(axis=1)
 
 
 def keep_agents(scene, index):
@@ -160,14 +183,14 @@ def keep_agents(scene, index):
     return attrs.evolve(scene, traj=scene.traj[index], valid=scene.valid[index], agent_class=scene.agent_class[index])
 
 
-def within(scene, radius: float = 6.0):
+def within(scene, radius: float = 6.0, training: bool = False):
     """Trajnet++'s ``drop_distant``: the pedestrians that come within ``radius`` of the primary."""
-    return keep_agents(scene, np.flatnonzero(min_distance(scene) < radius))
+    return keep_agents(scene, np.flatnonzero(min_distance(scene, training) < radius))
 
 
-def nearest(scene, count: int = 6):
+def nearest(scene, count: int = 6, training: bool = False):
     """AutoBots' ``drop_distant``: the ``count`` agents nearest the primary (primary first)."""
-    return keep_agents(scene, np.argsort(min_distance(scene), kind="stable")[:count])
+    return keep_agents(scene, np.argsort(min_distance(scene, training), kind="stable")[:count])
 
 
 def normalised(batch) -> torch.Tensor:
@@ -268,7 +291,8 @@ class GridAudit:
 
     KINDS = {
         "shared_cell": "two neighbours in one cell of an agent's grid: Trajnet++ keeps the last one written "
-                       "(gridbased_pooling.py:293), ours sums both (grid_pooling.py, `GridPooling.grid`: `scatter_add`)",
+                       "(gridbased_pooling.py:293), ours sums both (grid_pooling.py, `GridPooling.grid`: "
+                       "`scatter_add`)",
         "corner_overwrite": "a neighbour in grid cell (0, 0) while another is outside the grid: Trajnet++ writes the "
                             "outside one's zero into cell 0 too (gridbased_pooling.py:281-293), which may erase it",
         "arrival": "a neighbour known at this step but not the previous one: Trajnet++ puts it in the grid "
@@ -338,10 +362,12 @@ def every_agent_from_positions_2(ref, obs_len: int):
     return undo
 
 
-def run_trajnetpp(ref, batch, like_ours_first_step: bool = False) -> torch.Tensor:
-    """The reference's predicted positions [B, N, 12, 2] (NaN where it predicts none), scene by scene
-    as its Predictor runs them (``n_predict``: no teacher forcing)."""
+def run_trajnetpp(ref, batch, like_ours_first_step: bool = False, teacher_forced: bool = False) -> torch.Tensor:
+    """The reference's predicted positions [B, N, 12, 2] (NaN where it predicts none), scene by scene:
+    as its Predictor runs them (``n_predict``), or ``teacher_forced`` as its trainer's forward
+    (``prediction_truth``: the neighbours' true future, trainer.py:250-256)."""
     obs = normalised(batch)
+    fut = torch.where(batch.fut_valid[..., None], batch.fut_traj, torch.full_like(batch.fut_traj, float("nan")))
     out = torch.full((batch.B, batch.N, batch.pred_len, 2), float("nan"), dtype=obs.dtype)
     with torch.no_grad():
         for s in range(batch.B):
@@ -349,8 +375,12 @@ def run_trajnetpp(ref, batch, like_ours_first_step: bool = False) -> torch.Tenso
             observed = obs[s, :k].transpose(0, 1).contiguous()  # [T_obs, k, 2]
             undo = every_agent_from_positions_2(ref, batch.obs_len) if like_ours_first_step else None
             try:
-                _, positions = ref(observed, torch.zeros(k, 2, dtype=obs.dtype), torch.tensor([0, k]),
-                                   n_predict=batch.pred_len)
+                goals, split = torch.zeros(k, 2, dtype=obs.dtype), torch.tensor([0, k])
+                if teacher_forced:
+                    truth = fut[s, :k, :-1].transpose(0, 1).contiguous()  # [T_pred - 1, k, 2]
+                    _, positions = ref(observed, goals, split, truth)
+                else:
+                    _, positions = ref(observed, goals, split, n_predict=batch.pred_len)
             finally:
                 if undo:
                     undo()
@@ -377,7 +407,7 @@ def _attention(prefix: str, mha) -> dict:
     d = mha.embed_dim
     w, b = mha.in_proj_weight, mha.in_proj_bias
     return {f"{prefix}.q.weight": w[:d], f"{prefix}.q.bias": b[:d], f"{prefix}.kv.weight": w[d:],
-            f"{prefix}.kv.bias": b[d:], f"{prefix}.out.weight": mha.out_proj.weight, f"{prefix}.out.bias": mha.out_proj.bias}
+            f"{prefix}.kv.bias": b[d:], **_linear(f"{prefix}.out", mha.out_proj)}
 
 
 def _encoder_layer(prefix: str, layer) -> dict:
@@ -389,7 +419,8 @@ def _encoder_layer(prefix: str, layer) -> dict:
 
 def _decoder_layer(prefix: str, layer) -> dict:
     """nn.TransformerDecoderLayer -> our DecoderLayer."""
-    return {**_attention(f"{prefix}.self_attn", layer.self_attn), **_attention(f"{prefix}.cross_attn", layer.multihead_attn),
+    return {**_attention(f"{prefix}.self_attn", layer.self_attn),
+            **_attention(f"{prefix}.cross_attn", layer.multihead_attn),
             **_linear(f"{prefix}.ff.0", layer.linear1), **_linear(f"{prefix}.ff.3", layer.linear2),
             **_linear(f"{prefix}.norm1", layer.norm1), **_linear(f"{prefix}.norm2", layer.norm2),
             **_linear(f"{prefix}.norm3", layer.norm3)}
@@ -405,9 +436,9 @@ def map_autobot(ref, ours) -> dict:
     The encoder's block i is temporal_attn_layers[i] then social_attn_layers[i]; ours splits block
     0's temporal part into the sequence encoder (the pose fusion point) and keeps the rest in order.
     The reference has one agent type; ours' agent-type columns of the other classes are zero (no
-    agent of the scenes has them). The mode prior's key/value/output biases and the score's bias add the same number to every
-    mode's logit (a query's key bias shifts all its scores alike; a value bias passes through the
-    softmax unchanged), so they cancel in the softmax; ours has none.
+    agent of the scenes has them). The mode prior's key/value/output biases and the score's bias
+    add the same number to every mode's logit (a query's key bias shifts all its scores alike; a
+    value bias passes through the softmax unchanged), so they cancel in the softmax; ours has none.
     """
     from socialpose_core.scene import PEDESTRIAN
 
@@ -488,22 +519,26 @@ class default_dtype:
 def batch_as(batch, dtype):
     import attrs
 
-    return attrs.evolve(batch, **{k: getattr(batch, k).to(dtype) for k in ("obs_traj", "fut_traj", "origin", "rotation")})
+    fields = ("obs_traj", "fut_traj", "origin", "rotation")
+    return attrs.evolve(batch, **{k: getattr(batch, k).to(dtype) for k in fields})
 
 
 def _max(x: torch.Tensor) -> float:
     return float(x.max()) if x.numel() else 0.0
 
 
-def compare_lstm(backbone: str, modules, scenes, seed: int, dtype) -> dict:
+def compare_lstm(backbone: str, modules, scenes, seed: int, dtype, training: bool = False) -> dict:
     """Per scene: the largest |ours - reference| over the agents both predict, the agents only one of
-    them predicts, and the reference grid's cases ours treats differently (GridAudit)."""
+    them predicts, and the reference grid's cases ours treats differently (GridAudit). ``training``:
+    the teacher-forced forward of training (the LSTMs have no dropout: still deterministic), where
+    the primary alone is compared (the loss reads it alone; the vanilla LSTM of ours does not
+    teacher-force, which changes only the neighbours' own rows)."""
     from socialpose_core.batch import collate
 
     ref = build_trajnetpp(modules, backbone, seed)
     ours = build_ours(backbone, our_lstm_config(backbone), seed)
     assign(ours, map_lstm(ref, ours))
-    ref, ours = ref.to(dtype), ours.to(dtype)
+    ref, ours = ref.to(dtype), ours.to(dtype).train(training)
     batch = batch_as(collate(scenes, rotate=True), dtype)
     with torch.no_grad():
         p = ours(batch)
@@ -515,8 +550,10 @@ def compare_lstm(backbone: str, modules, scenes, seed: int, dtype) -> dict:
             for s in range(batch.B):
                 if audit:
                     audit.counts = {}
-                theirs = run_trajnetpp(ref, batch.select([s]))[0]
+                theirs = run_trajnetpp(ref, batch.select([s]), teacher_forced=training)[0]
                 both = predicted[s] & ~theirs.isnan().any(-1).any(-1)
+                if training:
+                    both = both & (torch.arange(batch.N) == 0)
                 diff = (mine[s] - theirs).abs()
                 rows.append({
                     "scene": scenes[s].meta.scene_id, "agents": scenes[s].num_agents,
@@ -526,7 +563,7 @@ def compare_lstm(backbone: str, modules, scenes, seed: int, dtype) -> dict:
                     "reference_only": int((~predicted[s] & ~theirs.isnan().any(-1).any(-1)).sum()),
                     "cases": sorted(audit.counts) if audit else [],
                 })
-                if rows[-1]["max_abs"] > TOLERANCE and dtype == torch.float32:  # where it differs: is it the first step?
+                if rows[-1]["max_abs"] > TOLERANCE and dtype == torch.float32 and not training:  # the first step?
                     variant = run_trajnetpp(ref, batch.select([s]), like_ours_first_step=True)[0]
                     rows[-1]["like_ours_first_step"] = _max((mine[s] - variant).abs()[both])
     finally:
@@ -535,13 +572,58 @@ def compare_lstm(backbone: str, modules, scenes, seed: int, dtype) -> dict:
     return {"scenes": rows}
 
 
-def compare_autobot(module, scenes, seed: int, dtype) -> dict:
+def compare_autobot_loss(modules, scenes, seed: int) -> dict:
+    """Per scene (float64): our joint loss terms against the reference's ``nll_loss_multimodes_joint``
+    (TrajNet++ command: entropy 40, KL 20, the ADE/FDE term) on the two models' own outputs, which
+    agree (compare_autobot); whether every agent slot is a real agent with a full future."""
+    from socialpose_core.batch import collate
+    from socialpose_plugin_autobots.autobot import joint_loss
+
+    model_module, helpers = modules
+    ref = build_autobot(model_module, seed).double()
+    ours = build_ours("autobots", our_autobot_config(), seed)
+    assign(ours, map_autobot(ref, ours))
+    ours = ours.double()
+    config = attrs_evolve(ours.backbone.config, entropy_weight=40.0, kl_weight=20.0)
+    slots = ref._M + 1
+    rows = []
+    batches = [batch_as(collate([scene], rotate=True), torch.float64) for scene in scenes]
+    with default_dtype(torch.float64):
+        for scene, batch in zip(scenes, batches):
+            with torch.no_grad():
+                out, probs = ref(*autobot_inputs(batch, slots))
+                known = batch.fut_valid & batch.agent_valid[..., None]
+                fut = torch.cat([torch.where(known[..., None], batch.fut_traj, torch.zeros_like(batch.fut_traj)),
+                                 known[..., None].double()], dim=-1)
+                fut = torch.cat([fut, fut.new_zeros(1, slots - batch.N, *fut.shape[2:])], dim=1).transpose(1, 2)
+                nll_entropy, kl, _, adefde = helpers.nll_loss_multimodes_joint(
+                    out, fut[:, :, 0], fut[:, :, 1:], probs, entropy_weight=40.0, kl_weight=20.0,
+                    use_FDEADE_aux_loss=True, agent_types=torch.ones(1, slots, 1), predict_yaw=False)
+                terms = joint_loss(ours(batch), batch, config)
+            theirs = {"nll + entropy": float(nll_entropy), "kl": float(kl), "adefde": float(adefde)}
+            mine = {"nll + entropy": float(terms["nll"] + terms["entropy"]), "kl": float(terms["kl"]),
+                    "adefde": float(terms["adefde"])}
+            predicted = batch.agent_valid & batch.obs_valid[:, :, -1]
+            alike = bool((predicted == batch.agent_valid).all()) and bool(known[batch.agent_valid].all())
+            kind = "full" if batch.N == slots and alike else "padded" if alike else "partial"
+            rows.append({"scene": scene.meta.scene_id, "kind": kind,
+                         **{k: abs(mine[k] - theirs[k]) for k in mine}, "reference": theirs})
+    return {"scenes": rows}
+
+
+def attrs_evolve(instance, **changes):
+    import attrs
+
+    return attrs.evolve(instance, **changes)
+
+
+def compare_autobot(modules, scenes, seed: int, dtype) -> dict:
     """Per scene: the largest |ours - reference| of the means, scales and correlations (agents both
     predict, every mode and step) and of the log mode prior; whether the scene has all 6 agents
     observed at every step (where the reference's prior is defined the same way, see parity.md)."""
     from socialpose_core.batch import collate
 
-    ref = build_autobot(module, seed)
+    ref = build_autobot(modules[0], seed)
     ours = build_ours("autobots", our_autobot_config(), seed)
     assign(ours, map_autobot(ref, ours))
     ref, ours = ref.to(dtype), ours.to(dtype)
@@ -578,8 +660,13 @@ def run_all(references: Path, data: Path, per_file: int, seed: int, backbones) -
         for dtype in (torch.float32, torch.float64):
             if backbone == "autobots":
                 out = compare_autobot(autobot_module, [nearest(s) for s in scenes], seed, dtype)
+                if dtype == torch.float64:
+                    training_scenes = [nearest(s, training=True) for s in scenes]
+                    entry["loss"] = compare_autobot_loss(autobot_module, training_scenes, seed)
             else:
                 out = compare_lstm(backbone, lstm_modules, [within(s) for s in scenes], seed, dtype)
+                entry[f"training_{dtype}".replace("torch.", "")] = compare_lstm(
+                    backbone, lstm_modules, [within(s, training=True) for s in scenes], seed, dtype, training=True)
             entry[str(dtype).replace("torch.", "")] = out
         entry["seconds"] = round(time.time() - started, 1)
         result["backbones"][backbone] = entry
@@ -598,7 +685,8 @@ def summary(entry: dict) -> dict:
                       "all": max(r["max_abs"] for r in rows), "n": len(rows)}
     out["pass"] = out["float32"]["clean"] <= TOLERANCE and out["float64"]["clean"] <= TOLERANCE
     out["line"] = (f"max |Δ| {out['float32']['clean']:.1e} (float32), {out['float64']['clean']:.1e} (float64) on "
-                   f"{out['float32']['n_clean']} of {out['float32']['n']} scenes; all scenes {out['float32']['all']:.1e}"
+                   f"{out['float32']['n_clean']} of {out['float32']['n']} scenes; "
+                   f"all scenes {out['float32']['all']:.1e}"
                    f" -> {'pass' if out['pass'] else 'FAIL'}")
     return out
 
@@ -695,15 +783,37 @@ FIRST_STEP = (
     "batch_split[:-1]`); every neighbour's starts from its observed last position (`prediction_truth[0]` is "
     "`observed[-1]`, lstm.py:235-237), in prediction and in training alike."
 )
+LOSS_NOTE = (
+    "'padded': the mode prior differs (above), and the reference averages the entropy over all 6 agent slots "
+    "(train_helpers.py:177 `.mean(2)`) "
+    "and the ADE/FDE over all 6 slots, the empty ones counted as 0 (:194-197 `.mean(-1)`); ours over the agents "
+    "there (`joint_loss`: `a.sum(1)`, `m.sum((1, 3))`, `last.sum(1)`). 'partial': besides, the reference "
+    "predicts and scores every slot with a known future step (its NLL masks by the future alone, :134-135, :151), "
+    "agents unseen at the last observed step or never observed included; ours predicts, and scores, the agents "
+    "observed at the last observed step (`pred_valid`); and the mode prior differs (above)."
+)
 DIFFERENCES_AUTOBOT = (
     "The mode prior: the reference's mode attention reads every observed step of every agent slot, unknown "
     "steps included (autobot_joint.py:303-304, no key mask), and sums the mode scores over all 6 slots, "
     "padding included (:311 `.sum(2)`); ours masks unknown steps and padded agents "
-    "(autobot.py, `AutoBotJointDecoder.forward`: `mem_allowed`, `agent_valid`). The prior is therefore compared on scenes with "
+    "(autobot.py, `AutoBotJointDecoder.forward`: `mem_allowed`, `agent_valid`). The prior is therefore compared "
+    "on scenes with "
     "6 agents observed at every step only; the trajectories, scales and correlations on every scene.",
     "float64: both sides' sinusoidal time tables are computed in float32 when the model is built (reference "
     "exp(-ln(10^4)·2i/d), ours 10^4^(-2i/d)); they differ by ~1e-7, which bounds the float64 figure.",
 )
+
+
+def training_figures(entry: dict) -> str:
+    """'max / max (n of m scenes)' of the teacher-forced comparison on its clean scenes, or a dash."""
+    if "training_float32" not in entry:
+        return "—"
+    out = []
+    for dtype in ("float32", "float64"):
+        rows = entry[f"training_{dtype}"]["scenes"]
+        clean = [r["max_abs"] for r in rows if not r["cases"]]
+        out.append(f"{max(clean, default=float('nan')):.1e}")
+    return f"{' / '.join(out)} ({len(clean)} of {len(rows)})"
 
 
 def write_report(entries: dict, path: Path):
@@ -736,18 +846,23 @@ def write_report(entries: dict, path: Path):
         "",
         f"Scenes: the first {result['per_file']} scenes with two or more pedestrians of each of "
         + ", ".join(f"`{f}`" for f in result["files"])
-        + " (`trajnetpp-real/trajdata/train/`), "
-        f"{sum(1 for _ in next(iter(result['backbones'].values()))['float32']['scenes'])} in all. The LSTMs get the "
-        "pedestrians that come within 6 m of the primary (Trajnet++'s `drop_distant`), AutoBots the 6 nearest "
-        "(its `create_data_npys.drop_distant`), both measured over the observed frames, as ours selects at "
-        "prediction.",
+        + " (`trajnetpp-real/trajdata/train/`) as they are ('real'), and the same scenes 'spaced' (`spaced`: "
+        "the primary and the neighbours observed throughout that stay 1 m apart in x or y from every other "
+        "pedestrian kept, so that the reference grid's special cases below do not arise at the observed frames). "
+        "The LSTMs get the pedestrians that come within 6 m of the primary (Trajnet++'s `drop_distant`), "
+        "AutoBots the 6 nearest (its `create_data_npys.drop_distant`), both measured over the observed frames, as "
+        "ours selects at prediction.",
         "",
         f"Pass: max |Δ| ≤ {TOLERANCE:g} in float32 and float64 on the scenes where none of the differences listed "
-        "below arises ('clean').",
+        "below arises ('clean'), in prediction (eval mode, every agent decoded from its own predictions). The "
+        "last column compares the LSTMs' training forward too (the neighbours teacher-forced with their true "
+        "future, the reference's `prediction_truth`; scenes selected over the whole window, as in training; the "
+        "primary's predictions, which the loss reads).",
         "",
         "| backbone | reference run | clean scenes | max abs diff, float32 | float64 | primaries / neighbours, "
-        "float32 | all scenes, float32 | agents compared | ours only | result |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "float32 | all scenes, float32 | agents compared | ours only | result | teacher-forced training, "
+        "clean scenes, float32 / float64 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for backbone, entry in result["backbones"].items():
         s = summary(entry)
@@ -756,11 +871,13 @@ def write_report(entries: dict, path: Path):
             ", ".join(f"{k} {v}" for k, v in LSTM_RUNS[backbone].items())
         clean = [r for r in rows if not r.get("cases")]
         split = "—" if backbone == "autobots" else \
-            f"{max((r['primary'] for r in clean), default=0):.1e} / {max((r['neighbours'] for r in clean), default=0):.1e}"
+            f"{max((r['primary'] for r in clean), default=0):.1e} / " \
+            f"{max((r['neighbours'] for r in clean), default=0):.1e}"
         lines.append(
             f"| {backbone} | {run} | {s['float32']['n_clean']} of {s['float32']['n']} | {s['float32']['clean']:.1e} | "
             f"{s['float64']['clean']:.1e} | {split} | {s['float32']['all']:.1e} | {sum(r['compared'] for r in rows)} | "
-            f"{sum(r.get('ours_only', 0) for r in rows)} | {'pass' if s['pass'] else '**FAIL**'} |")
+            f"{sum(r.get('ours_only', 0) for r in rows)} | {'pass' if s['pass'] else '**FAIL**'} | "
+            f"{training_figures(entry)} |")
     lstm = [b for b in result["backbones"] if b != "autobots"]
     pooling = [b for b in lstm if LSTM_RUNS[b]["type"] != "vanilla"]
     if pooling:
@@ -769,22 +886,28 @@ def write_report(entries: dict, path: Path):
                   "decoder step), float32:", ""]
         for kind, text in GridAudit.KINDS.items():
             lines.append(f"- `{kind}`: {text}.")
-        lines += ["", "| backbone | cases | scenes | max abs diff |", "|---|---|---|---|"]
+        lines += ["", "| backbone | scenes | cases | count | max abs diff |", "|---|---|---|---|---|"]
         for backbone in pooling:
             groups: dict[tuple, list] = {}
             for r in result["backbones"][backbone]["float32"]["scenes"]:
-                groups.setdefault(tuple(r["cases"]), []).append(r["max_abs"])
-            for cases, diffs in sorted(groups.items()):
-                lines.append(f"| {backbone} | {', '.join(cases) or 'none'} | {len(diffs)} | {max(diffs):.1e} |")
+                kind = "spaced" if r["scene"].endswith("/spaced") else "real"
+                groups.setdefault((kind, ", ".join(r["cases"]) or "none"), []).append(r["max_abs"])
+            for (kind, cases), diffs in sorted(groups.items()):
+                lines.append(f"| {backbone} | {kind} | {cases} | {len(diffs)} | {max(diffs):.1e} |")
     if lstm:
         lines += ["", "## The LSTMs: other differences", ""] + [f"- {d}" for d in DIFFERENCES_LSTM]
+        variants = {}
         for backbone in lstm:
             clean = [r for r in result["backbones"][backbone]["float32"]["scenes"] if not r["cases"]]
             variant = [r["like_ours_first_step"] for r in clean if "like_ours_first_step" in r]
             if variant:
-                lines.append(f"- {backbone}: {FIRST_STEP} With the reference's first decoder step started from "
-                             f"`positions[-2]` for every agent, as ours starts it (a wrapper of its `step`, "
-                             f"diagnosis only), the clean scenes that differ agree to {max(variant):.1e}.")
+                variants[backbone] = max(variant)
+        if variants:
+            figures = ", ".join(f"{b} {v:.1e}" for b, v in variants.items())
+            lines.append(f"- The first decoder step. {FIRST_STEP} Ours starts every agent's from `positions[-2]` "
+                         "(recurrent.py, `encoder_prev`). With the reference's first decoder step started that way "
+                         "for every agent (a wrapper of its `step`, for this diagnosis only), the clean scenes that "
+                         f"differ agree to: {figures} (float32).")
     if "autobots" in result["backbones"]:
         rows = result["backbones"]["autobots"]["float32"]["scenes"]
         full = [r for r in rows if r["all_observed"]]
@@ -792,13 +915,31 @@ def write_report(entries: dict, path: Path):
                   "| output | max abs diff, float32 | float64 |", "|---|---|---|"]
         rows64 = result["backbones"]["autobots"]["float64"]["scenes"]
         for key in ("mean", "scale", "corr"):
-            lines.append(f"| {key} (every scene) | {max(r[key] for r in rows):.1e} | {max(r[key] for r in rows64):.1e} |")
+            lines.append(f"| {key} (every scene) | {max(r[key] for r in rows):.1e} | "
+                         f"{max(r[key] for r in rows64):.1e} |")
         lines.append(f"| log prior ({len(full)} scenes, 6 agents observed throughout) | "
                      f"{max((r['log_prior'] for r in full), default=float('nan')):.1e} | "
                      f"{max((r['log_prior'] for r in rows64 if r['all_observed']), default=float('nan')):.1e} |")
         lines.append(f"| log prior (the other {len(rows) - len(full)} scenes) | "
                      f"{max((r['log_prior'] for r in rows if not r['all_observed']), default=float('nan')):.1e} | |")
         lines += [""] + [f"- {d}" for d in DIFFERENCES_AUTOBOT]
+        loss = result["backbones"]["autobots"].get("loss")
+        if loss:
+            rows = loss["scenes"]
+            kinds = {k: [r for r in rows if r["kind"] == k] for k in ("full", "padded", "partial")}
+            lines += ["", "The training loss (float64, one scene a batch, the model in eval mode so that both give the "
+                      "outputs compared above; entropy weight 40, KL weight 20, the ADE/FDE term on), ours "
+                      "(`joint_loss`) against the reference's `nll_loss_multimodes_joint` (utils/train_helpers.py; "
+                      "it computes the mode posterior in float32, :164); scenes selected over the whole window, as "
+                      "in training. 'full': 6 agents, all observed at the last observed step, all with full futures; "
+                      "'padded': fewer than 6 agents, otherwise alike; 'partial': some agent not observed at the "
+                      "last observed step or without a full future.", "",
+                      "| term | " + " | ".join(f"{k} ({len(v)} scenes)" for k, v in kinds.items())
+                      + " | the reference's value, largest |", "|---|---|---|---|---|"]
+            for key in ("nll + entropy", "kl", "adefde"):
+                cells = [f"{max((r[key] for r in v), default=float('nan')):.1e}" for v in kinds.values()]
+                lines.append(f"| {key} | {' | '.join(cells)} | {max(abs(r['reference'][key]) for r in rows):.1f} |")
+            lines += ["", f"- {LOSS_NOTE}"]
     times = ", ".join(f"{b} {e['seconds']:.0f} s" for b, e in result["backbones"].items())
     lines += ["", f"Run time: {times}, on a shared 2-core CPU (both dtypes, reference and ours).", ""]
     path.write_text("\n".join(lines))

@@ -62,9 +62,10 @@ def pinned_model(backbone: str, metadata: dict, weights: dict):
     try:
         model.load_state_dict(weights, strict=True)
     except RuntimeError as exc:
-        first = str(exc).strip().splitlines()
-        pytest.fail(f"{backbone}: the pinned weights no longer fit the model ({first[1].strip() if len(first) > 1 else first[0]}). "
-                    f"If the parameters changed deliberately, regenerate with `{REGENERATE}`.")
+        lines = str(exc).strip().splitlines()
+        why = lines[1].strip() if len(lines) > 1 else lines[0]
+        pytest.fail(f"{backbone}: the pinned weights no longer fit the model ({why}). If the parameters changed "
+                    f"deliberately, regenerate with `{REGENERATE}`.")
     return model
 
 
