@@ -527,6 +527,17 @@ def _max(x: torch.Tensor) -> float:
     return float(x.max()) if x.numel() else 0.0
 
 
+def compact(rows: list[dict]) -> dict:
+    """The per-scene rows as stored: figures to 3 significant digits, zero counts left out."""
+    def value(v):
+        if isinstance(v, float):
+            return float(f"{v:.3g}")
+        return {k: value(x) for k, x in v.items()} if isinstance(v, dict) else v
+
+    return {"scenes": [{k: value(v) for k, v in r.items() if not (k in ("ours_only", "reference_only") and v == 0)}
+                       for r in rows]}
+
+
 def compare_lstm(backbone: str, modules, scenes, seed: int, dtype, training: bool = False) -> dict:
     """Per scene: the largest |ours - reference| over the agents both predict, the agents only one of
     them predicts, and the reference grid's cases ours treats differently (GridAudit). ``training``:
@@ -556,7 +567,7 @@ def compare_lstm(backbone: str, modules, scenes, seed: int, dtype, training: boo
                     both = both & (torch.arange(batch.N) == 0)
                 diff = (mine[s] - theirs).abs()
                 rows.append({
-                    "scene": scenes[s].meta.scene_id, "agents": scenes[s].num_agents,
+                    "scene": scenes[s].meta.scene_id,
                     "max_abs": _max(diff[both]), "primary": _max(diff[:1][both[:1]]),
                     "neighbours": _max(diff[1:][both[1:]]), "compared": int(both.sum()),
                     "ours_only": int((predicted[s] & ~both).sum()),
@@ -569,7 +580,7 @@ def compare_lstm(backbone: str, modules, scenes, seed: int, dtype, training: boo
     finally:
         if audit:
             audit.close()
-    return {"scenes": rows}
+    return compact(rows)
 
 
 def compare_autobot_loss(modules, scenes, seed: int) -> dict:
@@ -608,7 +619,7 @@ def compare_autobot_loss(modules, scenes, seed: int) -> dict:
             kind = "full" if batch.N == slots and alike else "padded" if alike else "partial"
             rows.append({"scene": scene.meta.scene_id, "kind": kind,
                          **{k: abs(mine[k] - theirs[k]) for k in mine}, "reference": theirs})
-    return {"scenes": rows}
+    return compact(rows)
 
 
 def attrs_evolve(instance, **changes):
@@ -635,14 +646,14 @@ def compare_autobot(modules, scenes, seed: int, dtype) -> dict:
     full = (batch.agent_valid.sum(1) == ref._M + 1) & (batch.obs_valid | ~batch.agent_valid[..., None]).all(-1).all(-1)
     rows = []
     for s in range(batch.B):
-        row = {"scene": scenes[s].meta.scene_id, "agents": scenes[s].num_agents, "compared": int(predicted[s].sum()),
+        row = {"scene": scenes[s].meta.scene_id, "compared": int(predicted[s].sum()),
                "all_observed": bool(full[s])}
         for key in ("mean", "scale", "corr"):
             row[key] = _max((mine[key][s] - theirs[key][s]).abs()[predicted[s]])
         row["log_prior"] = _max((mine["log_prior"][s] - theirs["log_prior"][s]).abs())
         row["max_abs"] = max(row["mean"], row["scale"], row["corr"], row["log_prior"] if full[s] else 0.0)
         rows.append(row)
-    return {"scenes": rows}
+    return compact(rows)
 
 
 def run_all(references: Path, data: Path, per_file: int, seed: int, backbones) -> dict:
