@@ -13,7 +13,7 @@ from socialpose_core.backbone import NeighbourRule
 from socialpose_core.engine.trainer import make_batch
 from socialpose_core.plugins import get_manager
 from socialpose_core.scene import Scene, SceneMeta
-from socialpose_core.testing import TEST_PROTOCOL, build, smoke_config
+from socialpose_core.testing import TEST_PROTOCOL, build, random_scenes, smoke_config
 from socialpose_core.engine.trainer import make_model
 from socialpose_plugin_lstm.recurrent import InputEmbedding, l2_loss, lstm_step
 
@@ -67,6 +67,9 @@ def trajnetpp_rollout(model, batch, teacher: bool):
             if teacher:
                 o1, o2 = truth[t].clone(), truth[t + 1].clone()
                 o1[0], o2[0] = positions[-2][0], positions[-1][0]
+            elif t == 0:  # prediction_truth starts at observed[-1]; only the primary's is replaced
+                o1, o2 = obs[:, -1].clone(), positions[-1]
+                o1[0] = positions[-2][0]
             else:
                 o1, o2 = positions[-2], positions[-1]
             h, c, mu = step(dec.lstm, h, c, o1, o2)
@@ -176,15 +179,15 @@ def test_the_loss_is_trajnetpps_l2_of_the_primarys_displacements():
     with torch.no_grad():
         pred = model(batch)
         loss = model.backbone.loss(pred, batch)
-        # loss.py:93-135 × batch size (trainer.py:263): 100 · B · mean over (steps, primaries, xy)
+        # loss.py:93-135 × the batch size 8 (trainer.py:263, 325): 100 · 8 · mean over (steps, primaries, xy)
         traj = pred.traj[:, 0, 0]  # [B, T, 2]
         pred_disp = traj - torch.cat([batch.last_obs[:, 0, None], traj[:, :-1]], dim=1)
         fut = batch.fut_traj[:, 0]
         true_disp = fut - torch.cat([batch.last_obs[:, 0, None], fut[:, :-1]], dim=1)
-        expected = 100 * batch.B * ((pred_disp - true_disp) ** 2).mean()
+        expected = 100 * 8 * ((pred_disp - true_disp) ** 2).mean()
     torch.testing.assert_close(loss, expected)
     every = l2_loss(pred, batch, primary_only=False)
-    assert every > loss  # the neighbours' errors join with objective="all"
+    assert not torch.isclose(every, loss)  # the neighbours' errors join with objective="all"
 
 
 @pytest.mark.parametrize("name", FAMILY)
@@ -208,3 +211,18 @@ def test_social_lstm_is_trajnetpps_readme_run_and_the_others_the_trainer_default
     for name in ("directional_lstm", "dir_social_lstm"):
         c = cls(name)().config
         assert (c.n, c.embedding_arch) == (12, "one_layer")
+
+
+def test_vanilla_pose_reaches_the_first_displacement_and_every_decoder_step():
+    model, config = build("vanilla_lstm", "3d")
+    d_pose = model.widths.pose
+    assert model.decoder.hidden2normal.linear.in_features == model.widths.traj + d_pose
+    assert model.decoder.lstm.input_size == config.backbone_config["embedding"] + d_pose
+    batch = make_batch(config, random_scenes(3, seed=5))
+    ok = model(batch).pred_valid
+    model.eval()
+    with torch.no_grad():
+        a = model(batch).traj[:, :, 0]
+        batch.obs_pose = batch.obs_pose + 0.3 * torch.randn_like(batch.obs_pose)
+        b = model(batch).traj[:, :, 0]
+    assert ((a[:, :, 0] - b[:, :, 0]).norm(dim=-1)[ok] > 1e-6).all()  # the first step already

@@ -83,7 +83,7 @@ class GANConfig:
     vita-epfl/trajnetplusplusbaselines@99a6e9d trajnetbaselines/sgan/ for what it leaves open.
 
     embedding: 64, paper §IV-D (sgan/trainer.py:452; lstm/modules.py:16-22: 62 learned + 2 zero tags).
-    hidden: 128, paper §IV-D (sgan/trainer.py:450; the discriminator's too, sgan.py:402, trainer.py:582).
+    hidden: 128, paper §IV-D (sgan/trainer.py:450; the discriminator's too, sgan.py:402, sgan/trainer.py:590-592).
     pool_dim: 256, paper §IV-D, doubled with pose (sgan/trainer.py:454).
     noise_dim: 16, sgan/trainer.py:506.
     noise_mix: "scene", one noise vector for every agent of a scene (sgan.py:214-215 draws one for
@@ -93,7 +93,7 @@ class GANConfig:
     k_train: 1 sample in the generator step, sgan/trainer.py:511 (its variety loss over k).
     adversarial_weight: 1.0, sgan/trainer.py:366-367 adds the adversarial loss unweighted.
     g_steps / d_steps: 1 and 1, sgan/trainer.py:492-495 (generator first, sgan/trainer.py:147-157).
-    d_hidden: 128, the discriminator's LSTM (sgan/trainer.py:580-582: --hidden-dim).
+    d_hidden: 128, the discriminator's LSTM (sgan/trainer.py:590-592: --hidden-dim).
     context_mlp: the released recipe's decoder-context MLP width (unused by "trajnetpp").
     g_clip: None, no gradient clipping in sgan/trainer.py:284-294.
     detach_pooled: False, the pooled hidden states keep their gradient (lstm/lstm.py:26).
@@ -129,7 +129,8 @@ class SocialGANConfig(GANConfig):
     """``GANConfig`` plus the Social-GAN pooling and the recipe.
 
     recipe: "trajnetpp" (default) or "sgan_released" (Gupta's released configuration,
-        ``SGAN_RELEASED``: its values become this config's defaults; explicit values win).
+        ``SGAN_RELEASED``: its values become this config's defaults; explicit values win). The
+        released recipe's variety loss always covers every agent and picks one sample a scene.
     spatial_dim / vel_dim / mlp_dim: 32, 32, 128, Trajnet++'s ``HiddenStateMLPPooling``
         (non_gridbased_pooling.py:165; sgan/trainer.py:482-485, 566-568).
     pool_embedding / pool_mlp: 64 and 512, Gupta's ``PoolHiddenNet`` (sgan/models.py:170-200: the
@@ -248,10 +249,14 @@ def _label(step: int, phase: int) -> float:
     return 0.7 + 0.5 * torch.rand((), generator=g).item()
 
 
+SGAN_BATCH = 32  # scripts/run_traj.sh:20
+
+
 def scene_variety_loss(prediction, batch) -> torch.Tensor:
     """Gupta's variety loss (scripts/train.py:412-435): per scene, the sample whose summed squared
     displacement error over the scene's agents and steps is smallest, divided by the scene's
-    (agent, step) count; summed over scenes."""
+    (agent, step) count; summed over its 32 scenes (ours: 32 × the mean over scenes, the same at
+    that batch size)."""
     last = batch.last_obs[:, :, None, None]
     traj = prediction.traj
     pred_disp = traj - torch.cat([last.expand(-1, -1, traj.shape[2], -1, -1), traj[:, :, :, :-1]], dim=3)
@@ -261,7 +266,9 @@ def scene_variety_loss(prediction, batch) -> torch.Tensor:
     known = (batch.fut_valid & prev_ok & agents[..., None]).float()  # [B, N, T]
     err = ((pred_disp - true_disp[:, :, None]) ** 2).sum(-1)  # [B, N, K, T]
     per_scene = (err * known[:, :, None]).sum(dim=(1, 3))  # [B, K]
-    return (per_scene.min(dim=-1).values / known.sum(dim=(1, 2)).clamp_min(1.0)).sum()
+    counted = known.sum(dim=(1, 2))
+    per_scene = per_scene.min(dim=-1).values / counted.clamp_min(1.0)
+    return SGAN_BATCH * per_scene.sum() / (counted > 0).sum().clamp_min(1)
 
 
 # Trajnet++'s SGAN trainer (sgan/trainer.py): Adam lr 1e-3 for both (:496-499) with weight decay

@@ -15,9 +15,9 @@ Encoder and decoder are two LSTM cells that share one input embedding (lstm.py:7
 head (``Hidden2Normal``, lstm.py:89) predicts every displacement from the hidden state. The first
 future displacement comes from the encoder's last state (lstm.py:228-232); each decoder step then
 reads the displacement between the two latest positions (lstm.py:240-255). At the first decoder
-step the earlier of the two is the encoder's one-step prediction of the last observed position,
-``obs[T-2] + mu(h[T-2])`` (``positions[-2]``, lstm.py:242), not the observed position; we follow it
-(``encoder_prev``). The predicted positions that feed later steps are detached (lstm.py:242-250).
+step the earlier of the two is, for the primary, the encoder's one-step prediction of the last
+observed position, ``obs[T-2] + mu(h[T-2])`` (``positions[-2]``, lstm.py:242), and for the
+neighbours their last observed position; we follow it (``encoder_prev``). The predicted positions that feed later steps are detached (lstm.py:242-250).
 
 Teacher forcing (lstm.py:244-250, trainer.py:253-256): in training, the neighbours' true positions
 feed the decoder steps (their pooling and their own steps) while the primary (agent 0) is
@@ -44,9 +44,13 @@ from socialpose_core.features import Features, Prediction
 
 REFERENCE = "vita-epfl/trajnetplusplusbaselines@99a6e9d"
 OBJECTIVES = ("primary", "all")
-# Trajnet++'s L2Loss multiplies its mean by 100 (lstm/loss.py:103) and the trainer by the batch
-# size (lstm/trainer.py:263, sgan/trainer.py:392-399 sums per-scene losses): 100 × Σ_scenes mean.
+# Trajnet++'s L2Loss multiplies its mean by 100 (lstm/loss.py:103), and the LSTM trainer the
+# result by its batch size, 8 scenes (lstm/trainer.py:263, 325); the SGAN trainer sums per-scene
+# losses over its 8 scenes (sgan/trainer.py:392-399, 414). Ours: 100 × 8 × the mean over the
+# counted agents, the same at that batch size, and a mean, so that it does not grow with the
+# batch (the reference multiplies by the configured size even for a last, smaller batch).
 LOSS_MULTIPLIER = 100.0
+REFERENCE_BATCH = 8
 
 
 @attrs.define(eq=False)
@@ -179,18 +183,22 @@ class DisplacementHead(nn.Module):
 
 
 def encoder_prev(head_in_prev: torch.Tensor, head: DisplacementHead, batch) -> torch.Tensor:
-    """[A, 2]: where the first decoder step's displacement starts (Trajnet++'s ``positions[-2]``).
+    """[A, 2]: where each agent's first decoder displacement starts.
 
-    ``obs[T-2] + mu(h[T-2])``: the encoder's one-step prediction of the last observed position
-    (lstm.py:232, 242), where the encoder's step into T-2 ran; else (fewer than three observed
-    steps, or the agent was missing at T-3 or T-2, where the reference has NaN and drops the
-    agent) the last observed position. ``head_in_prev`` [A, d]: what the head read at T-2.
+    For the primary, Trajnet++'s ``positions[-2]``: ``obs[T-2] + mu(h[T-2])``, the encoder's
+    one-step prediction of the last observed position (lstm.py:232, 242-245), where the encoder's
+    step into T-2 ran; for the neighbours the last observed position (lstm.py:235-245: the first
+    pair of ``prediction_truth`` starts at ``observed[-1]`` with only the primaries replaced, in
+    training and at prediction alike; sgan.py:366-380 the same). With fewer than three observed
+    steps, or a primary missing at T-3 or T-2 (the reference has NaN there), the last observed
+    position too. ``head_in_prev`` [A, d]: what the head read at T-2.
     """
     last = batch.flat(batch.last_obs)
     if batch.obs_len < 3:
         return last
     mu = head(head_in_prev)[0]
-    ok = batch.flat(batch.obs_valid[:, :, -2] & batch.obs_valid[:, :, -3])[:, None]
+    primary = torch.arange(batch.N, device=last.device) == 0
+    ok = batch.flat(batch.obs_valid[:, :, -2] & batch.obs_valid[:, :, -3] & primary)[:, None]
     return torch.where(ok, batch.flat(batch.obs_traj[:, :, -2]) + mu, last).detach()
 
 
@@ -314,22 +322,27 @@ def displacement_l2(traj: torch.Tensor, batch) -> tuple[torch.Tensor, torch.Tens
     return LOSS_MULTIPLIER * per_agent, steps > 0
 
 
+def _over_agents(per_agent, counted) -> torch.Tensor:
+    """``REFERENCE_BATCH`` × the mean of [B, N] per-agent losses over the counted agents."""
+    counted = counted.float()
+    return REFERENCE_BATCH * (per_agent * counted).sum() / counted.sum().clamp_min(1.0)
+
+
 def l2_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
-    """The LSTMs' MSE (paper §IV-D) as Trajnet++ computes it: Σ over the counted agents of their
-    displacement L2 (``displacement_l2``, most likely mode). With the primary alone and full
-    futures this is the reference's ``L2Loss(...) * batch_size`` (trainer.py:263)."""
+    """The LSTMs' MSE (paper §IV-D) as Trajnet++ computes it: the displacement L2
+    (``displacement_l2``, most likely mode) of the counted agents; with the primary alone, full
+    futures and 8 scenes, the reference's ``L2Loss(...) * batch_size`` (trainer.py:263)."""
     best = prediction.best_mode()[..., None]  # [B, N, 1]
     per_agent, has_future = displacement_l2(prediction.traj, batch)
-    counted = (counted_agents(prediction, batch, primary_only) & has_future).float()
-    return (per_agent.gather(2, best).squeeze(2) * counted).sum()
+    return _over_agents(per_agent.gather(2, best).squeeze(2), counted_agents(prediction, batch, primary_only) & has_future)
 
 
 def variety_l2_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
     """The GANs' variety loss as Trajnet++ computes it (sgan/trainer.py:371-400): per agent the
-    smallest displacement L2 over the K samples, summed over the counted agents."""
+    smallest displacement L2 over the K samples, over the counted agents (8 × their mean: the
+    reference's sum over its 8 scenes)."""
     per_agent, has_future = displacement_l2(prediction.traj, batch)
-    counted = (counted_agents(prediction, batch, primary_only) & has_future).float()
-    return (per_agent.min(dim=-1).values * counted).sum()
+    return _over_agents(per_agent.min(dim=-1).values, counted_agents(prediction, batch, primary_only) & has_future)
 
 
 def gaussian_nll_loss(prediction, batch, primary_only: bool = True) -> torch.Tensor:
