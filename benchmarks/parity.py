@@ -2,6 +2,7 @@
 
     python benchmarks/parity.py --references DIR [--data PATH] [--per-file 12]
     python benchmarks/parity.py --write-pins      (regenerates tests/fixtures/parity/*.safetensors)
+    python benchmarks/parity.py --report-only     (rewrites parity.md from benchmarks/results/parity.json)
 
 ``DIR`` holds public copies of the two references (never part of this repository)::
 
@@ -839,7 +840,8 @@ def write_report(entries: dict, path: Path):
         "The same weights in the reference implementation and in ours, the same real Trajnet++ scenes, eval mode, "
         "no sampling: the largest absolute difference of the outputs, per backbone. Regenerate with "
         "`python benchmarks/parity.py --references DIR` (DIR holding clones of the references; the script "
-        "imports them from there and copies none of their code). The outputs are predicted positions in metres "
+        "imports them from there and copies none of their code; `--report-only` rewrites this file from "
+        "benchmarks/results/parity.json). The outputs are predicted positions in metres "
         "in our normalised frame (the primary at the origin, heading +x; both models get the same coordinates); "
         "AutoBots also the scales, correlations and log mode prior.",
         "",
@@ -956,6 +958,19 @@ def write_report(entries: dict, path: Path):
     path.write_text("\n".join(lines))
 
 
+def write_stored_report():
+    """parity.md from benchmarks/results/parity.json, with rows.py's stale banner and provenance."""
+    import rows
+
+    stored = rows.Rows("parity")
+    if not stored.rows:
+        raise SystemExit("parity.py: no stored rows (benchmarks/results/parity.json): run it with --references DIR")
+    path = HERE / "parity.md"
+    write_report(stored.rows, path)
+    rows.note(stored, path)
+    print(f"wrote {path.relative_to(REPO)}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--references", type=Path, help="folder holding trajnetplusplusbaselines/ and AutoBots/")
@@ -964,7 +979,11 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--backbones", default="vanilla_lstm,social_lstm,directional_lstm,autobots")
     parser.add_argument("--write-pins", action="store_true", help="regenerate tests/fixtures/parity/ from our code")
+    parser.add_argument("--report-only", action="store_true", help="rewrite parity.md from the stored rows")
     args = parser.parse_args(argv)
+    if args.report_only:
+        write_stored_report()
+        return 0
     if args.write_pins:
         for path in write_pins(PINS):
             print(f"wrote {path.relative_to(REPO)} ({path.stat().st_size // 1024} KB)")
@@ -988,8 +1007,7 @@ def main(argv=None) -> int:
     for backbone, entry in result["backbones"].items():
         rows.add(backbone, {**{k: v for k, v in result.items() if k != "backbones"}, **entry,
                             "summary": {k: v for k, v in summary(entry).items() if k != "line"}})
-    write_report(rows.rows, HERE / "parity.md")
-    print(f"wrote {(HERE / 'parity.md').relative_to(REPO)}")
+    write_stored_report()
     return 0 if all(summary(e)["pass"] for e in result["backbones"].values()) else 1
 
 
