@@ -17,6 +17,7 @@ REPORTS = {  # report: the command that rewrites it from benchmarks/results/
     "scale.md": ["scale.py", "--report-only"],
     "navigation.md": ["navigation.py", "--report-only"],
     "warm_start.md": ["warm_start.py", "--report-only"],
+    "parity.md": ["parity.py", "--report-only"],
 }
 
 
