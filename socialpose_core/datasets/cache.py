@@ -1,10 +1,24 @@
 """Binary cache of parsed datasets, and the small helpers the file readers share.
 
 ``cached_load(name, paths, options, loader)`` returns ``loader()``'s Dataset, from a safetensors
-file when one was written for the same inputs. The key hashes the reader's name and version
-(``READER_VERSION`` plus the reader's own ``version``), its options, and each input file's path
-and content (SHA-256). Content hashes are remembered in a small JSON index by (path, size,
-mtime), so a second load does not re-read unchanged files. Files live under
+file when one was written for the same inputs. The key hashes:
+
+- the reader: its name and a digest of its source code and of every module it imports from its
+  own package or ``socialpose_core`` (``code_digest``; the module is ``loader.__module__``), so
+  an edited reader never serves a cache its old code wrote, and nobody has to bump a version;
+- its options;
+- each input file: the split it is read as (``paths`` may map a role such as ``"train"`` to its
+  files; moving a file from train/ to val/ changes the key), its path relative to the inputs'
+  common folder, and the SHA-256 of its content.
+
+Content hashes are remembered in ``hashes.json`` by (path, size, mtime, ctime, inode), so a
+second load of a large unchanged folder only stats its files. ctime is the kernel's last-change
+time of the file (content or metadata) and cannot be set by a program, so an edit that keeps the
+size and restores the mtime (``touch -d``, ``cp -p``, ``os.utime``) still changes it. An entry is
+trusted only when the file's ctime lies more than ``RACY_SECONDS`` before the moment it was
+hashed: two writes within one timestamp tick can leave the same ctime, so a file hashed right
+after a change is hashed again on its next load (the "racy clean" rule of git's index). Where
+ctime is not a change time (Windows) every load hashes the content. Files live under
 ``$SOCIALPOSE_CACHE`` or ``~/.cache/socialpose``; ``SOCIALPOSE_CACHE=off`` disables the cache.
 
 Layout of one cache file: for each split, every scene's arrays concatenated along the agent
@@ -17,20 +31,26 @@ leaves a half file. A cache that cannot be read is ignored and rewritten.
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib
 import json
 import os
+import re
 import sys
 import tempfile
+import time
 from pathlib import Path
-from typing import Callable, Iterable, Optional
+from typing import Callable, Iterable, Mapping, Optional, Union
 
 import numpy as np
 
 from socialpose_core.datasets import DataError, option_bool
 from socialpose_core.scene import Dataset, Protocol, Scene, SceneMeta
 
-READER_VERSION = "1"
+LAYOUT_VERSION = "2"  # of the cache file and its key, not of any reader
+RACY_SECONDS = 2.0
+TRUST_STAT = os.name != "nt"  # st_ctime is the creation time on Windows
 SPLITS = ("train", "val", "test")
 
 
@@ -72,6 +92,24 @@ class Problems:
         return line
 
 
+def read_lines(path: Path, what: str) -> list[str]:
+    """The lines of a UTF-8 text file: a leading byte-order mark (an Excel export) is dropped, and
+    lines end at ``\n`` (``\r\n`` too) only, never at the other separators ``str.splitlines``
+    knows (U+2028 inside a JSON string, a form feed). Not UTF-8 (a binary file): one DataError
+    saying what was ``what`` expected."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise DataError(f"{path}: cannot read ({e.strerror or e})") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise DataError(f"{path}: not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); "
+                        f"expected {what}") from None
+    lines = text.split("\n")
+    return [line[:-1] if line.endswith("\r") else line for line in lines]
+
+
 def skip_bad_option(options: dict) -> bool:
     return option_bool(options, "skip_bad", False)
 
@@ -99,24 +137,36 @@ def cache_dir() -> Optional[Path]:
     return Path(value) if value else Path.home() / ".cache" / "socialpose"
 
 
-def _content_hash(path: Path, index: dict) -> str:
-    st = path.stat()
-    key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}"
-    if key in index:
-        return index[key]
+def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
-    index[key] = h.hexdigest()
-    return index[key]
+    return h.hexdigest()
+
+
+def _content_hash(path: Path, index: dict) -> tuple[str, bool]:
+    """(SHA-256 of the resolved ``path``, whether it was read): from ``index`` where the file's stat shows it
+    unchanged (module docstring); a fresh hash is recorded in ``index``."""
+    st = path.stat()
+    key = str(path)
+    stamp = [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
+    entry = index.get(key)
+    if (TRUST_STAT and isinstance(entry, list) and len(entry) == 6 and entry[:4] == stamp
+            and st.st_ctime_ns < entry[4] - RACY_SECONDS * 1e9):
+        return entry[5], False
+    hashed_at = time.time_ns()
+    digest = _sha256(path)
+    index[key] = stamp + [hashed_at, digest]
+    return digest, True
 
 
 def _load_index(directory: Path) -> dict:
     try:
-        return json.loads((directory / "hashes.json").read_text())
+        index = json.loads((directory / "hashes.json").read_text())
     except (OSError, ValueError):
         return {}
+    return index if isinstance(index, dict) else {}
 
 
 def _atomic_write_bytes(target: Path, data: bytes):
@@ -134,16 +184,98 @@ def _atomic_write_bytes(target: Path, data: bytes):
         raise
 
 
-def cache_key(name: str, paths: Iterable, options: dict, version: str = "", directory: Optional[Path] = None) -> str:
+def _module_file(name: str) -> Optional[Path]:
+    top, _, rest = name.partition(".")
+    try:
+        package = importlib.import_module(top)
+    except ImportError:
+        return None
+    for base in getattr(package, "__path__", None) or []:
+        stem = Path(base, *rest.split(".")) if rest else Path(base)
+        for candidate in ((stem.with_suffix(".py"), stem / "__init__.py") if rest else (stem / "__init__.py",)):
+            if candidate.is_file():
+                return candidate
+    if not rest and getattr(package, "__file__", None):
+        return Path(package.__file__)
+    return None
+
+
+_IMPORT = re.compile(r"^[ \t]*(?:from[ \t]+(\.*[\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*)|import[ \t]+([^\n#]*))",
+                     re.M)
+
+
+def _imported_names(path: Path, module: str) -> set[str]:
+    """Every module an import statement anywhere in the file may name (``from a import b`` gives
+    a and a.b). A regular expression, not the ``ast``: ten times faster, and an import it also
+    finds in a docstring only widens the digest."""
+    package = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
+    names = set()
+    for base, items, plain in _IMPORT.findall(path.read_text(encoding="utf-8")):
+        if plain:
+            names.update(part.split(" as ")[0].strip() for part in plain.split(","))
+            continue
+        dots = len(base) - len(base.lstrip("."))
+        if dots:
+            parent = package[:len(package) - (dots - 1)]
+            base = ".".join(parent + ([base.lstrip(".")] if base.lstrip(".") else []))
+        names.add(base)
+        for part in items.strip("()").replace("\\", " ").split(","):
+            item = part.split(" as ")[0].strip()
+            if item:
+                names.add(f"{base}.{item}")
+    return {n for n in names if n}
+
+
+@functools.lru_cache(maxsize=None)
+def code_digest(module: str) -> str:
+    """SHA-256 of ``module``'s source and of every module it imports, transitively, from its own
+    top-level package or ``socialpose_core`` (imports inside functions included): the code that
+    decides what a reader returns. Computed once per process (a few ms)."""
+    scope = {module.split(".")[0], "socialpose_core"}
+    files: dict[str, Path] = {}
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        if name in files or name.split(".")[0] not in scope:
+            continue
+        path = _module_file(name)
+        files[name] = path
+        if path is not None:
+            todo.extend(_imported_names(path, name))
+    h = hashlib.sha256()
+    for name, path in sorted((n, p) for n, p in files.items() if p is not None):
+        h.update(f"{name}|{len(path.read_bytes())}|".encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+Inputs = Union[Iterable, Mapping[str, Iterable]]
+
+
+def _roles(paths: Inputs) -> list[tuple[str, Path]]:
+    """(role, path) pairs: a mapping gives each file the split it is read as; a plain list has one role."""
+    if isinstance(paths, Mapping):
+        return [(str(role), Path(p)) for role, ps in paths.items() for p in ps]
+    return [("", Path(p)) for p in paths]
+
+
+def cache_key(name: str, paths: Inputs, options: dict, version: str = "", directory: Optional[Path] = None,
+              code: str = "") -> str:
+    """Key of a cached Dataset (module docstring); ``code`` is the reader's ``code_digest``."""
     directory = directory or cache_dir() or Path(tempfile.gettempdir())
     index = _load_index(directory)
-    before = len(index)
+    files = _roles(paths)
+    resolved = [p.resolve() for _, p in files]
+    root = Path(os.path.commonpath([str(p.parent) for p in resolved])) if resolved else Path()
     h = hashlib.sha256()
-    h.update(f"{name}|{READER_VERSION}|{version}|".encode())
+    h.update(f"{name}|{LAYOUT_VERSION}|{version}|{code}|".encode())
     h.update(json.dumps({k: str(v) for k, v in sorted(options.items()) if k != "cache"}, sort_keys=True).encode())
-    for p in sorted(Path(p) for p in paths):
-        h.update(f"|{p.name}|{_content_hash(p, index)}".encode())
-    if len(index) != before and cache_dir() is not None:
+    fresh = False
+    for (role, _), full in sorted(zip(files, resolved), key=lambda x: (x[0][0], str(x[1]))):
+        digest, read = _content_hash(full, index)
+        fresh |= read
+        h.update(f"|{role}|{full.relative_to(root).as_posix()}|{digest}".encode())
+    if fresh and cache_dir() is not None:
         try:
             _atomic_write_bytes(directory / "hashes.json", json.dumps(index).encode())
         except OSError:
@@ -258,18 +390,23 @@ def load_cached(target: Path) -> tuple[Dataset, dict]:
     return tensors_to_dataset(tensors, meta), meta.get("extra", {})
 
 
-def cached_load(name: str, paths: Iterable, options: dict, loader: Callable[[], Dataset],
+def cached_load(name: str, paths: Inputs, options: dict, loader: Callable[[], Dataset],
                 version: str = "", warn: Optional[str] = None) -> Dataset:
-    """``loader()``'s Dataset, cached in safetensors keyed by the files' contents, options and version.
+    """``loader()``'s Dataset, cached in safetensors keyed by the reader's code, options and files.
 
-    ``--data-opt cache=false`` (or ``SOCIALPOSE_CACHE=off``) bypasses it. A skipped-input line the
-    reader printed on the first load is stored and printed again on cached loads.
+    ``paths``: the input files, or a mapping from the split each is read as to its files (pass
+    the mapping wherever a file's folder decides its split). ``version`` is optional: the code
+    digest of ``loader.__module__`` already changes with the reader. ``--data-opt cache=false``
+    (or ``SOCIALPOSE_CACHE=off``) bypasses the cache. A skipped-input line the reader printed on
+    the first load is stored and printed again on cached loads.
     """
     directory = cache_dir()
     if directory is None or not option_bool(options, "cache", True):
         return loader()
-    paths = list(paths)
-    key = cache_key(name, paths, options, version, directory)
+    if not isinstance(paths, Mapping):
+        paths = list(paths)
+    code = code_digest(getattr(loader, "__module__", None) or __name__)
+    key = cache_key(name, paths, options, version, directory, code)
     target = directory / f"{name}-{key}.safetensors"
     if target.exists():
         try:
