@@ -18,6 +18,9 @@ PEDESTRIAN, CYCLIST = 0, 1
 # Coordinates beyond this (metres or pixels; pelvis-relative pose too) are refused: no scene is that
 # large, and squared errors of such values overflow float32 into inf.
 MAX_COORD = 1e6
+# Frame rates beyond this are a wrong number (a time unit mixed up, 1e308): no recording of people
+# walking is sampled that fast, and the resampling ratio of such a rate is meaningless.
+MAX_FPS = 1e4
 
 # Trajnet++ trajectory types (scene tag); 0 when a dataset does not categorise its scenes.
 TRAJ_TYPES = {0: "unknown", 1: "static", 2: "linear", 3: "interacting", 4: "other"}
@@ -39,8 +42,8 @@ class Protocol:
     def __attrs_post_init__(self):
         if self.obs_len < 1 or self.pred_len < 1:
             raise SceneError(f"protocol: obs_len and pred_len must be >= 1, got {self.obs_len} + {self.pred_len}")
-        if not self.fps > 0:
-            raise SceneError(f"protocol: fps must be > 0, got {self.fps}")
+        if not 0 < self.fps <= MAX_FPS:
+            raise SceneError(f"protocol: fps must be > 0 and <= {MAX_FPS:g}, got {self.fps}")
         if self.units not in ("m", "px"):
             raise SceneError(f"protocol: units must be 'm' or 'px', got {self.units!r}")
 

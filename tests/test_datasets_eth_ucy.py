@@ -58,7 +58,7 @@ def test_malformed_and_nan_lines_skip_bad(tmp_path):
     root = _layout(tmp_path)
     f = root / "hotel" / "train" / "x_train.txt"
     f.write_text(f.read_text() + "10\t9.0\tabc\t1.0\n20\t9.0\tnan\t1.0\n")
-    with pytest.raises(DataError, match=r"x_train.txt:51: .*expected numbers"):
+    with pytest.raises(DataError, match=r"x_train.txt:51: field x is 'abc'; expected a number"):
         eth_ucy.load(str(root), {"test": "hotel"})
     d = eth_ucy.load(str(root / "hotel"), {"skip_bad": "true"})
     assert len(d.train) == 12 and "skipped 2" in d.description

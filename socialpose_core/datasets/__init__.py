@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Optional
 
 import attrs
@@ -61,14 +62,31 @@ def option_bool(options: dict[str, str], key: str, default: bool) -> bool:
     raise DataError(f"--data-opt {key}={value}: expected true or false")
 
 
-def option_number(options: dict[str, str], key: str, default, kind=int):
+def option_number(options: dict[str, str], key: str, default, kind=int, *, low=None, high=None,
+                  low_open: bool = False, high_open: bool = False):
+    """``options[key]`` as an ``int`` or a finite ``float`` within the bounds given, else ``default``.
+
+    ``low``/``high`` are inclusive unless ``low_open``/``high_open``; NaN, inf and a value out of
+    range are one DataError naming the option and what it expects ("a number in [0, 1)")."""
     value = options.get(key)
     if value is None:
         return default
+    what = "an integer" if kind is int else "a number"
+    if low is not None and high is not None:
+        what += f" in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    elif low is not None:
+        what += f" {'>' if low_open else '>='} {low:g}"
+    elif high is not None:
+        what += f" {'<' if high_open else '<='} {high:g}"
     try:
-        return kind(value)
-    except ValueError:
-        raise DataError(f"--data-opt {key}={value}: expected {'an integer' if kind is int else 'a number'}") from None
+        number = kind(value)
+    except (ValueError, OverflowError):
+        number = None
+    if number is None or (kind is not int and not math.isfinite(number)) or (
+            low is not None and (number <= low if low_open else number < low)) or (
+            high is not None and (number >= high if high_open else number > high)):
+        raise DataError(f"--data-opt {key}={value}: expected {what}") from None
+    return number
 
 
 def load_dataset(spec: str, options: dict[str, str] | None = None) -> Dataset:

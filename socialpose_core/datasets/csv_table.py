@@ -27,11 +27,10 @@ from typing import Optional
 import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool, option_number
-from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.cache import Problems, cached_load, read_lines, skip_bad_option, with_warning
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
-from socialpose_core.scene import CYCLIST, PEDESTRIAN, Dataset, Protocol
+from socialpose_core.scene import CYCLIST, MAX_COORD, MAX_FPS, PEDESTRIAN, Dataset, Protocol
 
-VERSION = "1"
 CLASS_NAMES = {"pedestrian": PEDESTRIAN, "ped": PEDESTRIAN, "0": PEDESTRIAN, "cyclist": CYCLIST, "bike": CYCLIST,
                "biker": CYCLIST, "1": CYCLIST}
 
@@ -67,20 +66,31 @@ def rows_to_tracks(frames: np.ndarray, ids: list, xy: np.ndarray, *, name: str, 
                    pose3d=None, skeleton3d=None, pose2d=None, skeleton2d=None, pose2d_scale: float = 1.0) -> Tracks:
     """Tracks on the frame grid from table rows (frame, id, x, y per row; optional per-row pose).
 
-    A row whose frame is off the grid ``f0 + k * frame_step``, or that repeats an (id, frame), is
-    bad input (``where[i]`` names it)."""
+    A row whose frame is off the grid ``f0 + k * frame_step``, that repeats an (id, frame), or
+    whose position is not finite or beyond ``MAX_COORD``, is bad input (``where[i]`` names it)."""
     frames = np.asarray(frames, dtype=np.float64)
     if len(frames) == 0:
         raise DataError(f"{name}: no rows")
-    uniq = np.unique(frames)
+    if frame_step is not None and not (math.isfinite(frame_step) and frame_step > 0):
+        raise DataError(f"{name}: frame step {frame_step}; expected a number > 0")
+    keep = np.ones(len(frames), dtype=bool)
+    with np.errstate(invalid="ignore"):
+        far = ~(np.isfinite(frames) & (np.abs(xy) <= MAX_COORD).all(-1))
+    for i in np.flatnonzero(far):
+        problems.bad(where[i], f"frame {frames[i]:g} at position ({xy[i, 0]:g}, {xy[i, 1]:g}); expected finite numbers, "
+                     f"coordinates within ±{MAX_COORD:g}", "frame or position not finite")
+        keep[i] = False
+    uniq = np.unique(frames[keep])
+    if not len(uniq):
+        raise DataError(f"{name}: no usable row")
     if frame_step is None:
         d = np.diff(uniq)
         frame_step = float(d.min()) if len(d) else 1.0
     f0 = uniq[0]
-    k = (frames - f0) / frame_step
-    kr = np.round(k)
-    keep = np.ones(len(frames), dtype=bool)
-    for i in np.flatnonzero(np.abs(k - kr) > 1e-6):
+    with np.errstate(invalid="ignore", over="ignore"):
+        k = (frames - f0) / frame_step
+    kr = np.where(keep, np.round(k), 0.0)
+    for i in np.flatnonzero(keep & ~(np.abs(k - kr) <= 1e-6)):
         problems.bad(where[i], f"frame {frames[i]:g} is off the frame step {frame_step:g} (frames start at {f0:g}); "
                      "expected frames on one grid (set frame_step)", "frame off the frame step")
         keep[i] = False
@@ -96,14 +106,17 @@ def rows_to_tracks(frames: np.ndarray, ids: list, xy: np.ndarray, *, name: str, 
                         f"(from frame {f0:g}); expected at most {MAX_GRID_CELLS:g} agent-steps (a wrong frame number?)")
     positions = np.zeros((n, t, 2), np.float32)
     valid = np.zeros((n, t), bool)
-    seen = np.zeros((n, t), bool)
+    first = np.full((n, t), -1, np.int64)  # the row that holds each (agent, step)
     idx = np.flatnonzero(keep)
     kk = kr[idx].astype(np.int64)
     for i, ki in zip(idx, kk):
-        if seen[col[i], ki]:
-            problems.bad(where[i], f"agent {ids[i]!r} appears twice at frame {frames[i]:g}", "duplicated agent and frame")
+        j = first[col[i], ki]
+        if j >= 0:
+            problems.bad(where[i], f"agent {ids[i]!r} has a second row at frame {frames[i]:g} (the first is line "
+                         f"{where[j].rsplit(':', 1)[-1]}); expected one row per agent and frame", "duplicated agent and frame")
             keep[i] = False
-        seen[col[i], ki] = True
+        else:
+            first[col[i], ki] = i
     idx = np.flatnonzero(keep)
     kk = kr[idx].astype(np.int64)
     positions[col[idx], kk] = xy[idx]
@@ -153,13 +166,64 @@ def explain_no_scenes(tracks: Tracks, protocol: Protocol, source: str) -> str:
     return "; ".join(parts)
 
 
-def _delimiter(value: str, sample: str) -> Optional[str]:
-    named = {"tab": "\t", "space": None, "comma": ",", "semicolon": ";"}
-    if value and value != "auto":
-        return named.get(value, value)
-    first = sample.splitlines()[0] if sample else ""
+DELIMITERS = {"tab": "\t", "space": None, "comma": ",", "semicolon": ";"}
+
+
+def table_options(options: dict) -> dict:
+    """The csv reader's options, each checked (one DataError naming the option); ``load`` runs this
+    before the cache is consulted."""
+    from socialpose_core.skeletons import get_skeleton
+
+    value = options.get("delimiter", "auto")
+    if value != "auto" and value not in DELIMITERS and (len(value) != 1 or value in '"\r\n' or value.isalnum()):
+        raise DataError(f"--data-opt delimiter={value}: expected one character (not a letter, digit or quote), "
+                        f"or {', '.join(DELIMITERS)} or auto")
+    cols = [c.strip() for c in options.get("columns", "frame,id,x,y").split(",")]
+    if len(cols) != 4 or not all(cols) or len(set(cols)) != 4:
+        raise DataError(f"--data-opt columns={options.get('columns')}: expected four different columns: "
+                        "frame (or time), id, x, y")
+    header = options.get("header", "auto")
+    out = {
+        "delimiter": value, "columns": cols, "header": header if header == "auto" else option_bool(options, "header", True),
+        "time": option_bool(options, "time", False),
+        "fps": option_number(options, "fps", 2.5, float, low=0, low_open=True, high=MAX_FPS),
+        "frame_step": option_number(options, "frame_step", None, float, low=0, low_open=True),
+        "protocol_fps": option_number(options, "protocol_fps", None, float, low=0, low_open=True, high=MAX_FPS),
+        "obs": option_number(options, "obs", 8, low=1), "pred": option_number(options, "pred", 12, low=1),
+        "stride": option_number(options, "stride", 1, low=1),
+        "neighbour_radius": option_number(options, "neighbour_radius", None, float, low=0),
+        "units": options.get("units", "m"), "shares": _shares(options), "class": options.get("class"), "pose": {},
+    }
+    if out["units"] not in ("m", "px"):
+        raise DataError(f"--data-opt units={out['units']}: expected m or px")
+    for kind, comps in (("3d", "xyz"), ("2d", "xy")):
+        pattern = options.get(f"pose{kind}")
+        if not pattern:
+            continue
+        skel_name = options.get(f"skeleton{kind}")
+        if not skel_name:
+            raise DataError(f"--data-opt pose{kind}={pattern}: also name its skeleton with skeleton{kind}=NAME")
+        try:
+            skel = get_skeleton(skel_name)
+        except KeyError as e:
+            raise DataError(f"--data-opt skeleton{kind}={skel_name}: {e.args[0]}") from None
+        try:
+            names = [[pattern.format(i=j, c=c, name=skel.joints[j]) for c in comps] for j in range(skel.num_joints)]
+        except (KeyError, IndexError, ValueError, AttributeError) as e:
+            raise DataError(f"--data-opt pose{kind}={pattern}: not a pattern ({type(e).__name__}: {e}); expected "
+                            "one with {i} (joint index) or {name} (joint name) and {c} (x, y, z), e.g. j{i}_{c}") from None
+        if len({n for row in names for n in row}) != skel.num_joints * len(comps):
+            raise DataError(f"--data-opt pose{kind}={pattern}: names the same column for several joints or axes; "
+                            "expected {i} or {name}, and {c}, in the pattern")
+        out["pose"][kind] = (names, skel_name)
+    return out
+
+
+def _delimiter(value: str, first_line: str) -> Optional[str]:
+    if value != "auto":
+        return DELIMITERS.get(value, value)
     for d in ("\t", ",", ";"):
-        if d in first:
+        if d in first_line:
             return d
     return None  # whitespace
 
@@ -177,30 +241,40 @@ def _float(text: str) -> float:
     return float(t)
 
 
-def read_table(path: Path, options: dict, problems: Problems) -> Tracks:
-    from socialpose_core.skeletons import get_skeleton
-
+def _cell(text: str, column: str, limit: Optional[float], missing_ok: bool = False) -> tuple[float, str]:
+    """(value, '') or (nan, what is wrong): a number, finite, within ``limit``; empty/NaN only if ``missing_ok``."""
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read ({e})") from None
-    delim = _delimiter(options.get("delimiter", "auto"), text)
-    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip() and not ln.lstrip().startswith("#")]
+        value = _float(text)
+    except ValueError:
+        return math.nan, f"column {column} is {text!r}; expected a number"
+    if math.isnan(value):
+        return (value, "") if missing_ok else (value, f"column {column} is {text!r}; expected a number, not empty or NaN")
+    if not math.isfinite(value) or (limit is not None and abs(value) > limit):
+        expected = f"a coordinate within ±{limit:g}" if limit is not None else "a finite number"
+        return math.nan, f"column {column} is {text!r}; expected {expected}"
+    return value, ""
+
+
+def read_table(path: Path, options: dict, problems: Problems) -> Tracks:
+    opts = table_options(options)
+    lines = [(i + 1, ln) for i, ln in enumerate(read_lines(path, "a table of frame, id, x, y rows"))
+             if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise DataError(f"{path}: the table is empty")
-    cols = [c.strip() for c in options.get("columns", "frame,id,x,y").split(",")]
-    if len(cols) != 4:
-        raise DataError(f"--data-opt columns={options.get('columns')}: expected four columns: frame (or time), id, x, y")
-    first = _split_line(lines[0][1], delim)
-    header_opt = options.get("header", "auto")
-    if header_opt == "auto":
+    delim = _delimiter(opts["delimiter"], lines[0][1])
+    cols = opts["columns"]
+    try:
+        first = _split_line(lines[0][1], delim)
+    except csv.Error as e:
+        raise DataError(f"{path}:{lines[0][0]}: cannot split the first row ({e})") from None
+    if opts["header"] == "auto":
         try:
             [float(c) for c in first[:1]]
             has_header = not all(c.isdigit() for c in cols) and any(c in first for c in cols)
         except ValueError:
             has_header = True
     else:
-        has_header = option_bool(options, "header", True)
+        has_header = opts["header"]
     header = first if has_header else [str(i) for i in range(len(first))]
     body = lines[1:] if has_header else lines
 
@@ -212,47 +286,50 @@ def read_table(path: Path, options: dict, problems: Problems) -> Tracks:
         raise DataError(f"{path}: no column {name!r} for {what}; the table's columns are {header}")
 
     ci = [col_index(c, w) for c, w in zip(cols, ("frame", "id", "x", "y"))]
-    class_col = col_index(options["class"], "class") if "class" in options else None
-    pose_cols = {}
-    for kind, comps in (("3d", "xyz"), ("2d", "xy")):
-        pattern = options.get(f"pose{kind}")
-        if not pattern:
-            continue
-        skel_name = options.get(f"skeleton{kind}")
-        if not skel_name:
-            raise DataError(f"--data-opt pose{kind}={pattern}: also name its skeleton with skeleton{kind}=NAME")
-        try:
-            skel = get_skeleton(skel_name)
-        except KeyError as e:
-            raise DataError(f"--data-opt skeleton{kind}={skel_name}: {e.args[0]}") from None
-        idx = [[col_index(pattern.format(i=j, c=c, name=skel.joints[j]), f"{kind} joint {skel.joints[j]}")
-                for c in comps] for j in range(skel.num_joints)]
-        pose_cols[kind] = (np.array(idx), skel_name)
+    names = [f"{header[c]!r} ({role})" for c, role in zip(ci, ("frame", "id", "x", "y"))]
+    class_col = col_index(opts["class"], "class") if opts["class"] else None
+    pose_cols = {kind: (np.array([[col_index(n, f"{kind} joint {j}") for n in row] for j, row in enumerate(rows)]), skel)
+                 for kind, (rows, skel) in opts["pose"].items()}
     frames, ids, xy, where, classes = [], [], [], [], []
     poses = {k: [] for k in pose_cols}
     ncol = len(header)
     for lineno, line in body:
         w = f"{path}:{lineno}"
-        cells = _split_line(line, delim)
-        if len(cells) < ncol:
-            problems.bad(w, f"{len(cells)} fields; expected {ncol} ({', '.join(header)})", "row with too few fields")
-            continue
         try:
-            f = _float(cells[ci[0]])
-            x, y = _float(cells[ci[2]]), _float(cells[ci[3]])
-        except ValueError:
-            problems.bad(w, f"frame, x, y are {cells[ci[0]]!r}, {cells[ci[2]]!r}, {cells[ci[3]]!r}; expected numbers",
-                         "frame, x or y not a number")
+            cells = _split_line(line, delim)
+        except csv.Error as e:
+            problems.bad(w, f"cannot split the row ({e})", "unreadable row")
             continue
-        if not (math.isfinite(f) and math.isfinite(x) and math.isfinite(y)):
-            problems.bad(w, "frame, x or y is empty or NaN; expected finite numbers", "NaN or empty frame, x or y")
+        if len(cells) != ncol:
+            problems.bad(w, f"{len(cells)} fields; expected {ncol} ({', '.join(header)})", "row with a wrong field count")
+            continue
+        f, bad = _cell(cells[ci[0]], names[0], None)
+        if not bad:
+            x, bad = _cell(cells[ci[2]], names[2], MAX_COORD)
+        if not bad:
+            y, bad = _cell(cells[ci[3]], names[3], MAX_COORD)
+        if bad:
+            problems.bad(w, bad, "frame, x or y not a finite number")
+            continue
+        agent = cells[ci[1]].strip()
+        if not agent:
+            problems.bad(w, f"column {names[1]} is empty; expected an agent id", "empty agent id")
             continue
         row_pose = {}
-        try:
-            for kind, (idx, _) in pose_cols.items():
-                row_pose[kind] = np.array([[_float(cells[c]) for c in jc] for jc in idx], dtype=np.float32)
-        except ValueError:
-            problems.bad(w, "a keypoint cell is not a number; expected numbers, empty or nan", "keypoint not a number")
+        for kind, (idx, _) in pose_cols.items():
+            values = np.empty(idx.shape, np.float32)
+            for j, jc in enumerate(idx):
+                for k, c in enumerate(jc):
+                    values[j, k], bad = _cell(cells[c], repr(header[c]), MAX_COORD, missing_ok=True)
+                    if bad:
+                        break
+                if bad:
+                    break
+            if bad:
+                break
+            row_pose[kind] = values
+        if bad:
+            problems.bad(w, bad + " (empty or nan for a missing joint)", "keypoint not a number")
             continue
         if class_col is not None:
             c = cells[class_col].strip().lower()
@@ -261,24 +338,23 @@ def read_table(path: Path, options: dict, problems: Problems) -> Tracks:
                 continue
             classes.append(CLASS_NAMES[c])
         frames.append(f)
-        ids.append(cells[ci[1]].strip())
+        ids.append(agent)
         xy.append((x, y))
         where.append(w)
         for k, v in row_pose.items():
             poses[k].append(v)
     if not frames:
         raise DataError(f"{path}: no usable row")
-    time_mode = option_bool(options, "time", False)
-    fps = option_number(options, "fps", 2.5, float)
-    step = option_number(options, "frame_step", None, float)
+    fps, step = opts["fps"], opts["frame_step"]
     frames_arr = np.asarray(frames)
-    if time_mode:
+    if opts["time"]:
         if step is None:
             d = np.diff(np.unique(frames_arr))
             step = float(d.min()) if len(d) else 1.0
         fps = 1.0 / step
-    if not fps > 0:
-        raise DataError(f"--data-opt fps={fps}: expected a number > 0")
+        if not fps <= MAX_FPS:
+            raise DataError(f"{path}: time steps of {step:g} s are {fps:g} fps; expected at most {MAX_FPS:g} "
+                            "(is the time column in seconds? frame_step sets the step)")
     kw = {}
     for kind, (idx, skel_name) in pose_cols.items():
         kw[f"pose{kind}"] = np.stack(poses[kind])
@@ -293,7 +369,7 @@ def _shares(options: dict) -> tuple[float, float, float]:
         parts = [float(v) for v in text.split(",")]
     except ValueError:
         parts = []
-    if len(parts) != 3 or min(parts) < 0 or sum(parts) <= 0:
+    if len(parts) != 3 or not all(math.isfinite(p) and p >= 0 for p in parts) or sum(parts) <= 0:
         raise DataError(f"--data-opt split={text}: expected three shares train,val,test such as 0.8,0.1,0.1")
     s = sum(parts)
     return tuple(p / s for p in parts)
@@ -332,28 +408,20 @@ def load(path, options: dict) -> Dataset:
     options = dict(options or {})
     root = Path(path)
     files = _table_files(root)
+    opts = table_options(options)  # checked before the cache is consulted
 
     def loader() -> Dataset:
         problems = Problems(skip_bad_option(options))
-        obs = option_number(options, "obs", 8)
-        pred = option_number(options, "pred", 12)
-        units = options.get("units", "m")
-        stride = option_number(options, "stride", 1)
-        radius = option_number(options, "neighbour_radius", None, float)
-        shares = _shares(options)
         splits = {"train": [], "val": [], "test": []}
         protocol = None
         reasons = []
         for f in files:
             tracks = read_table(f, options, problems)
-            pfps = option_number(options, "protocol_fps", tracks.fps, float)
-            try:
-                protocol = Protocol(obs, pred, pfps, units)
-            except Exception as e:
-                raise DataError(f"--data-opt obs/pred/protocol_fps/units: {e}") from None
+            protocol = Protocol(opts["obs"], opts["pred"], opts["protocol_fps"] or tracks.fps, opts["units"])
             before = sum(len(v) for v in splits.values())
-            for split, block in time_split(tracks, shares).items():
-                splits[split] += tracks_to_scenes(block, protocol, "csv", stride=stride, neighbour_radius=radius)
+            for split, block in time_split(tracks, opts["shares"]).items():
+                splits[split] += tracks_to_scenes(block, protocol, "csv", stride=opts["stride"],
+                                                  neighbour_radius=opts["neighbour_radius"])
             if sum(len(v) for v in splits.values()) == before:
                 reasons.append(explain_no_scenes(tracks, protocol, str(f)))
         if not any(splits.values()):
@@ -362,7 +430,7 @@ def load(path, options: dict) -> Dataset:
         return Dataset(name="csv", protocol=protocol, train=splits["train"], val=splits["val"], test=splits["test"],
                        description=with_warning(f"table(s) from {root}", warning))
 
-    return cached_load("csv", files, options, loader, version=VERSION)
+    return cached_load("csv", files, options, loader)
 
 
 SPEC = DatasetSpec(

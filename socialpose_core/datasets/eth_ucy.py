@@ -14,17 +14,17 @@ differ only where a pedestrian would span a gap in a file's frames.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_number
-from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.cache import Problems, cached_load, read_lines, skip_bad_option, with_warning
 from socialpose_core.datasets.csv_table import rows_to_tracks
 from socialpose_core.datasets.tracks import tracks_to_scenes
-from socialpose_core.scene import Dataset, Protocol
+from socialpose_core.scene import MAX_COORD, Dataset, Protocol
 
-VERSION = "1"
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 PROTOCOL = Protocol(8, 12, 2.5)
 FRAME_STEP = 10
@@ -40,14 +40,13 @@ OPTIONS = {
 }
 
 
+FIELDS = ("frame", "ped_id", "x", "y")
+
+
 def read_file(path: Path, problems: Problems):
     """One ``frame ped_id x y`` file as Tracks on its frame grid (step 10, 2.5 fps)."""
     frames, ids, xy, where = [], [], [], []
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read ({e})") from None
-    for lineno, line in enumerate(text.splitlines(), 1):
+    for lineno, line in enumerate(read_lines(path, "tab-separated frame ped_id x y lines"), 1):
         if not line.strip():
             continue
         w = f"{path}:{lineno}"
@@ -55,14 +54,23 @@ def read_file(path: Path, problems: Problems):
         if len(cells) != 4:
             problems.bad(w, f"{len(cells)} fields; expected 4 tab-separated: frame ped_id x y", "not 4 fields")
             continue
-        try:
-            f, p, x, y = (float(c) for c in cells)
-        except ValueError:
-            problems.bad(w, f"fields {cells}; expected numbers: frame ped_id x y", "field not a number")
+        values, bad = [], ""
+        for field, cell in zip(FIELDS, cells):
+            try:
+                v = float(cell)
+            except ValueError:
+                bad = f"field {field} is {cell!r}; expected a number (fields: frame ped_id x y)"
+                break
+            limit = MAX_COORD if field in ("x", "y") else math.inf
+            if not abs(v) <= limit:
+                bad = f"field {field} is {cell!r}; expected " + (
+                    f"a coordinate within ±{MAX_COORD:g}" if field in ("x", "y") else "a finite number")
+                break
+            values.append(v)
+        if bad:
+            problems.bad(w, bad, "field not a finite number")
             continue
-        if not np.isfinite([f, p, x, y]).all():
-            problems.bad(w, "NaN or infinite value; expected finite frame ped_id x y", "NaN or infinite value")
-            continue
+        f, p, x, y = values
         frames.append(f)
         ids.append(int(p) if p.is_integer() else p)
         xy.append((x, y))
@@ -71,6 +79,13 @@ def read_file(path: Path, problems: Problems):
         raise DataError(f"{path}: no usable line; expected tab-separated frame ped_id x y")
     return rows_to_tracks(np.asarray(frames), ids, np.asarray(xy, np.float32), name=path.stem,
                           fps=PROTOCOL.fps, problems=problems, where=where, frame_step=FRAME_STEP)
+
+
+def eth_options(options: dict) -> dict:
+    """The options, checked (one DataError naming the option) before the cache is consulted."""
+    return {"obs": option_number(options, "obs", 8, low=1), "pred": option_number(options, "pred", 12, low=1),
+            "stride": option_number(options, "stride", 1, low=1),
+            "neighbour_radius": option_number(options, "neighbour_radius", None, float, low=0)}
 
 
 def scene_folder(root: Path, options: dict) -> Path:
@@ -90,28 +105,26 @@ def scene_folder(root: Path, options: dict) -> Path:
 def load(path, options: dict) -> Dataset:
     options = dict(options or {})
     folder = scene_folder(Path(path), options)
+    opts = eth_options(options)
     files = {s: sorted((folder / s).glob("*.txt")) for s in ("train", "val", "test") if (folder / s).is_dir()}
-    all_files = [f for fs in files.values() for f in fs]
-    if not all_files:
+    if not any(files.values()):
         raise DataError(f"{folder}: no .txt files in train/, val/ or test/")
 
     def loader() -> Dataset:
         problems = Problems(skip_bad_option(options))
-        protocol = Protocol(option_number(options, "obs", 8), option_number(options, "pred", 12), PROTOCOL.fps)
-        stride = option_number(options, "stride", 1)
-        radius = option_number(options, "neighbour_radius", None, float)
+        protocol = Protocol(opts["obs"], opts["pred"], PROTOCOL.fps)
         splits = {}
         for split in ("train", "val", "test"):
             scenes = []
             for f in files.get(split, []):
-                scenes += tracks_to_scenes(read_file(f, problems), protocol, "eth_ucy", stride=stride,
-                                           neighbour_radius=radius)
+                scenes += tracks_to_scenes(read_file(f, problems), protocol, "eth_ucy", stride=opts["stride"],
+                                           neighbour_radius=opts["neighbour_radius"])
             splits[split] = scenes
         warning = problems.report("eth_ucy")
         return Dataset(name="eth_ucy", protocol=protocol, **splits,
                        description=with_warning(f"ETH/UCY leave-one-out, test scene {folder.name}", warning))
 
-    return cached_load("eth_ucy", all_files, options, loader, version=VERSION)
+    return cached_load("eth_ucy", files, options, loader)
 
 
 SPEC = DatasetSpec(

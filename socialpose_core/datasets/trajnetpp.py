@@ -34,11 +34,11 @@ from typing import Optional, Sequence
 import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool, option_number
-from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, split_indices, with_warning
+from socialpose_core.datasets.cache import (Problems, cached_load, read_lines, skip_bad_option, split_indices,
+                                            with_warning)
 from socialpose_core.datasets.tracks import categorise_trajectory, local_pose
-from socialpose_core.scene import Dataset, Protocol, Scene, SceneError, SceneMeta
+from socialpose_core.scene import MAX_COORD, MAX_FPS, Dataset, Protocol, Scene, SceneError, SceneMeta
 
-VERSION = "1"
 OBS, PRED, FPS = 9, 12, 2.5
 SKELETON_BY_J = {("3d", 22): "jta_22", ("2d", 22): "jta_22", ("3d", 17): "h36m_17", ("2d", 17): "coco_17"}
 _POSE_KEY = re.compile(r"^(x|y|z|xx|yy|v)(\d+)$")
@@ -68,69 +68,186 @@ OPTIONS = {
 }
 
 
-def _number(value, where, field, problems: Problems, allow_null=False):
+def _number(value, where, field, problems: Problems, allow_null=False, limit=None):
+    """A JSON number as a finite float (``limit``: largest magnitude); None after reporting a bad one."""
     if value is None and allow_null:
         return math.nan
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        problems.bad(where, f"field {field!r} is {value!r}; expected a number", f"{field} not a number")
+        problems.bad(where, f"field {field!r} is {_show(value)}; expected a number", f"{field} not a number")
         return None
-    if not math.isfinite(value):
-        problems.bad(where, f"field {field!r} is {value}; expected a finite number (null marks a missing joint)",
-                     "NaN or infinite value")
+    try:
+        number = float(value)
+    except OverflowError:  # an integer with hundreds of digits
+        number = math.inf
+    if not math.isfinite(number):
+        expected = f"a finite coordinate within ±{limit:g}" if limit is not None else "a finite number"
+        problems.bad(where, f"field {field!r} is {_show(value)}; expected {expected}"
+                     + (" (null marks a missing joint)" if allow_null else ""), "NaN or infinite value")
         return None
-    return float(value)
+    if limit is not None and abs(number) > limit:
+        problems.bad(where, f"field {field!r} is {_show(value)}; expected a coordinate within ±{limit:g}",
+                     "coordinate out of range")
+        return None
+    return number
+
+
+def _show(value) -> str:
+    """A field's value as JSON, shortened."""
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+SCENE_KEYS = ("id", "p", "s", "e")
+TAG_HELP = "expected a type 0..4 or [type, [sub-types 1..4]]"
+
+
+def _scene_row(row, where: str, problems: Problems) -> Optional[dict]:
+    """A scene row's fields checked and normalised (fps None when absent); None after reporting."""
+    if not isinstance(row, dict):
+        problems.bad(where, f"scene row is {_show(row)}; expected an object with id, p, s, e", "scene row not an object")
+        return None
+    missing = [k for k in SCENE_KEYS if k not in row]
+    if missing:
+        problems.bad(where, f"scene row lacks {missing}; expected id, p, s, e (fps, tag optional)",
+                     "scene row missing a field")
+        return None
+    for key in ("id", "p"):
+        if isinstance(row[key], bool) or not isinstance(row[key], (int, str)):
+            problems.bad(where, f"field {key!r} is {_show(row[key])}; expected an integer or a string",
+                         f"scene {key} not an id")
+            return None
+    s, e = (_number(row[k], where, k, problems) for k in ("s", "e"))
+    if s is None or e is None:
+        return None
+    if s > e:
+        problems.bad(where, f"fields 's', 'e' are {row['s']}, {row['e']}; expected s <= e", "scene s > e")
+        return None
+    out = {"id": row["id"], "p": row["p"], "s": s, "e": e, "fps": None, "pose2d_scale": None}
+    if row.get("fps") is not None:
+        fps = row["fps"]
+        ok = not isinstance(fps, bool) and isinstance(fps, (int, float)) and 0 < fps <= MAX_FPS
+        if not ok:
+            problems.bad(where, f"field 'fps' is {_show(fps)}; expected a number > 0 and <= {MAX_FPS:g}",
+                         "scene fps not a frame rate")
+            return None
+        out["fps"] = float(fps)
+    tag = _tag(row.get("tag"))
+    if tag is None:
+        problems.bad(where, f"field 'tag' is {_show(row.get('tag'))}; {TAG_HELP}", "scene tag malformed")
+        return None
+    out["tag"] = tag
+    if row.get("pose2d_scale") is not None:
+        scale = _number(row["pose2d_scale"], where, "pose2d_scale", problems, limit=MAX_COORD)
+        if scale is None:
+            return None
+        if not scale > 0:
+            problems.bad(where, f"field 'pose2d_scale' is {_show(row['pose2d_scale'])}; expected a number > 0",
+                         "pose2d_scale not > 0")
+            return None
+        out["pose2d_scale"] = scale
+    for key in ("skeleton3d", "skeleton2d"):
+        if row.get(key) is not None and not isinstance(row[key], str):
+            problems.bad(where, f"field {key!r} is {_show(row[key])}; expected a skeleton name", f"{key} not a name")
+            return None
+        out[key] = row.get(key)
+    frame = row.get("pose_frame", "absolute")
+    if frame not in ("absolute", "local"):
+        problems.bad(where, f"field 'pose_frame' is {_show(frame)}; expected \"absolute\" or \"local\"",
+                     "pose_frame unknown")
+        return None
+    out["local"] = frame == "local"
+    return out
+
+
+def _is_int(value, low, high) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
+
+
+def _tag(tag) -> Optional[tuple[int, tuple[int, ...]]]:
+    """A scene tag as (type, sub-types): ``3``, ``[3]`` or ``[3, [1, 2]]``; absent is (0, ()); None if malformed."""
+    if tag is None:
+        return 0, ()
+    if _is_int(tag, 0, 4):
+        return tag, ()
+    if not isinstance(tag, list) or not 1 <= len(tag) <= 2 or not _is_int(tag[0], 0, 4):
+        return None
+    subs = tag[1] if len(tag) == 2 else []
+    if not isinstance(subs, list) or not all(_is_int(v, 1, 4) for v in subs):
+        return None
+    return tag[0], tuple(subs)
 
 
 class _File:
-    """One parsed ndjson file: its scene rows and a table of track rows."""
+    """One parsed ndjson file: its scene rows (checked) and a table of track rows."""
 
     def __init__(self, path: Path, problems: Problems):
         self.path = path
-        self.scenes: list[tuple[int, dict]] = []  # (line number, scene row)
+        self.scenes: list[tuple[int, dict, dict]] = []  # (line number, scene row as written, checked fields)
         frames, peds, xs, ys = [], [], [], []
         pose = {"3d": [], "2d": []}
         vis = []
         self.joints: dict[str, Optional[int]] = {"3d": None, "2d": None}
+        self.visible_joints: Optional[int] = None
         self.rows_with_pose = {"3d": [], "2d": []}
-        try:
-            text = path.read_text()
-        except (OSError, UnicodeDecodeError) as e:
-            raise DataError(f"{path}: cannot read ({e})") from None
-        for lineno, line in enumerate(text.splitlines(), 1):
+        lines = read_lines(path, "Trajnet++ ndjson")
+        skipped_before = problems.count
+        if not any(line.strip() for line in lines):
+            problems.bad(str(path), "the file is empty; expected Trajnet++ ndjson ({\"scene\": ...} and {\"track\": ...} "
+                         "lines)", "empty file")
+        row_line: dict[tuple[str, float], int] = {}  # (pedestrian, frame) -> line of its first row
+        scene_line: dict[str, int] = {}
+        for lineno, line in enumerate(lines, 1):
             if not line.strip():
                 continue
             where = f"{path}:{lineno}"
             try:
                 obj = json.loads(line)
-            except ValueError as e:
-                problems.bad(where, f"not valid JSON ({e}); expected {{\"scene\": ...}} or {{\"track\": ...}}",
+            except (ValueError, RecursionError) as e:
+                problems.bad(where, f"not valid JSON ({str(e)[:80]}); expected {{\"scene\": ...}} or {{\"track\": ...}}",
                              "malformed JSON line")
                 continue
             if not isinstance(obj, dict) or not (("scene" in obj) ^ ("track" in obj)):
                 problems.bad(where, "expected an object with one key, 'scene' or 'track'", "not a scene or track row")
                 continue
             if "scene" in obj:
-                row = obj["scene"]
-                missing = [k for k in ("id", "p", "s", "e") if not isinstance(row, dict) or k not in row]
-                if missing:
-                    problems.bad(where, f"scene row lacks {missing}; expected id, p, s, e (fps, tag optional)",
-                                 "scene row missing a field")
+                checked = _scene_row(obj["scene"], where, problems)
+                if checked is None:
                     continue
-                self.scenes.append((lineno, row))
+                sid = _key(checked["id"])
+                if sid in scene_line:
+                    problems.bad(where, f"scene id {_show(checked['id'])} repeats the scene of line {scene_line[sid]}; "
+                                 "expected one row per scene", "repeated scene id")
+                    continue
+                scene_line[sid] = lineno
+                self.scenes.append((lineno, obj["scene"], checked))
                 continue
             row = obj["track"]
             if not isinstance(row, dict) or any(k not in row for k in ("f", "p", "x", "y")):
-                have = sorted(row) if isinstance(row, dict) else row
+                have = sorted(row) if isinstance(row, dict) else _show(row)
                 problems.bad(where, f"track row lacks a field; expected f, p, x, y, got {have}", "track row missing a field")
                 continue
+            if isinstance(row["p"], bool) or not isinstance(row["p"], (int, str)):
+                problems.bad(where, f"field 'p' is {_show(row['p'])}; expected an integer or a string",
+                             "track p not an id")
+                continue
             f = _number(row["f"], where, "f", problems)
-            x = _number(row["x"], where, "x", problems) if f is not None else None
-            y = _number(row["y"], where, "y", problems) if x is not None else None
+            x = _number(row["x"], where, "x", problems, limit=MAX_COORD) if f is not None else None
+            y = _number(row["y"], where, "y", problems, limit=MAX_COORD) if x is not None else None
             if y is None:
+                continue
+            ped_frame = (_key(row["p"]), f)
+            if ped_frame in row_line:
+                problems.bad(where, f"pedestrian {_show(row['p'])} has a second row at frame {row['f']} (the first is "
+                             f"line {row_line[ped_frame]}); expected one row per pedestrian and frame",
+                             "duplicated pedestrian and frame")
                 continue
             joints = self._pose(row, where, problems) if len(row) > 4 else {}
             if joints is None:
                 continue
+            row_line[ped_frame] = lineno
             idx = len(frames)
             frames.append(f)
             peds.append(row["p"])
@@ -142,6 +259,9 @@ class _File:
                     self.rows_with_pose[kind].append(idx)
             if "v" in joints:
                 vis.append((idx, joints["v"]))
+        if not self.scenes and problems.count == skipped_before and any(line.strip() for line in lines):
+            problems.bad(str(path), "no scene row; expected {\"scene\": {\"id\", \"p\", \"s\", \"e\"}} lines besides "
+                         "the track rows", "file without a scene row")
         self.frames = np.asarray(frames, dtype=np.float64)
         self.peds = peds
         self.xy = np.stack([np.asarray(xs, np.float32), np.asarray(ys, np.float32)], -1) if xs else np.zeros((0, 2), np.float32)
@@ -198,7 +318,7 @@ class _File:
             for i in range(j):
                 coords = []
                 for n in names:
-                    c = _number(fields[n][i], where, f"{n}{i}", problems, allow_null=True)
+                    c = _number(fields[n][i], where, f"{n}{i}", problems, allow_null=True, limit=MAX_COORD)
                     if c is None:
                         return None
                     coords.append(c)
@@ -208,21 +328,28 @@ class _File:
             out[kind] = arr
         if "v" in fields:
             v = fields["v"]
-            out["v"] = [bool(v.get(i, 1)) if v.get(i, 1) is not None else True for i in range(len(v))]
+            j = len(v)
+            if sorted(v) != list(range(j)) or (out and j not in {self.joints[k] for k in out}):
+                problems.bad(where, f"visibility: expected v0..v{max(j, 1) - 1}, one per joint; got {j} 'v' fields",
+                             "visibility fields incomplete")
+                return None
+            if self.visible_joints is None:
+                self.visible_joints = j
+            elif self.visible_joints != j:
+                problems.bad(where, f"wrong joint count: {j} visibility fields; earlier rows of this file have "
+                             f"{self.visible_joints}", "wrong joint count")
+                return None
+            bad = [f"v{i}" for i in range(j) if v[i] not in (0, 1, None)]
+            if bad:
+                problems.bad(where, f"field {bad[0]!r} is {_show(v[int(bad[0][1:])])}; expected 1 (visible), 0 "
+                             "(occluded) or null", "visibility not 0 or 1")
+                return None
+            out["v"] = [v[i] != 0 for i in range(j)]
         return out
 
 
 def _key(p):
     return str(p)
-
-
-def _tag(tag) -> tuple[int, tuple[int, ...]]:
-    if isinstance(tag, list) and tag and isinstance(tag[0], int):
-        subs = tag[1] if len(tag) > 1 and isinstance(tag[1], list) else []
-        return int(tag[0]), tuple(int(s) for s in subs)
-    if isinstance(tag, int):
-        return int(tag), ()
-    return 0, ()
 
 
 def _resample_about(arr: np.ndarray, ok: np.ndarray, src_fps: float, fps: float, obs: int):
@@ -249,9 +376,12 @@ class _Reader:
     def __init__(self, options: dict, dataset_name: str = "trajnetpp"):
         self.options = options
         self.name = dataset_name
-        self.obs = option_number(options, "obs", OBS)
-        self.pred = option_number(options, "pred", PRED)
-        self.fps = option_number(options, "fps", None, float)
+        self.obs = option_number(options, "obs", OBS, low=1)
+        self.pred = option_number(options, "pred", PRED, low=1)
+        self.fps = option_number(options, "fps", None, float, low=0, low_open=True, high=MAX_FPS)
+        self.seed = option_number(options, "seed", 0, low=0)
+        self.fractions = {split: option_number(options, f"{split}_fraction", 0.1, float, low=0, high=1, high_open=True)
+                          for split in ("val", "test")}
         self.categorise = option_bool(options, "categorise", True)
         self.drop_occluded = option_bool(options, "drop_occluded", False)
         up = options.get("pose_up", "z")
@@ -262,9 +392,10 @@ class _Reader:
         if scale == "auto":
             self.scale = None
         else:
-            self.scale = option_number(options, "pose2d_scale", 1.0, float)
-            if not self.scale > 0:
-                raise DataError(f"--data-opt pose2d_scale={scale}: expected a number > 0 or auto")
+            try:
+                self.scale = option_number(options, "pose2d_scale", 1.0, float, low=0, low_open=True, high=MAX_COORD)
+            except DataError:
+                raise DataError(f"--data-opt pose2d_scale={scale}: expected a number > 0 or auto") from None
         for key in ("skeleton3d", "skeleton2d"):
             if key in options:
                 from socialpose_core.skeletons import get_skeleton
@@ -287,23 +418,18 @@ class _Reader:
                 continue
             name = self.options.get(f"skeleton{kind}")
             skel[kind] = name or SKELETON_BY_J.get((kind, j))
-        for lineno, row in f.scenes:
+        for lineno, raw, row in f.scenes:
             where = f"{path}:{lineno}"
             prim = f.by_ped.get(_key(row["p"]), {})
-            try:
-                s, e = float(row["s"]), float(row["e"])
-            except (TypeError, ValueError):
-                self.problems.bad(where, f"scene s/e are {row['s']!r}/{row['e']!r}; expected frame numbers",
-                                  "scene s/e not numbers")
-                continue
+            s, e = row["s"], row["e"]
             grid = sorted(fr for fr in prim if s <= fr <= e)
             if len(grid) < self.obs:
                 self.problems.bad(where, f"scene {row['id']}: its primary {row['p']!r} has {len(grid)} track rows in "
-                                  f"frames {row['s']}..{row['e']}; expected at least the {self.obs} observed",
+                                  f"frames {raw['s']}..{raw['e']}; expected at least the {self.obs} observed",
                                   "scene with too few primary rows")
                 continue
             if len(grid) > L:
-                self.problems.bad(where, f"scene {row['id']}: {len(grid)} frames of its primary in {row['s']}..{row['e']}; "
+                self.problems.bad(where, f"scene {row['id']}: {len(grid)} frames of its primary in {raw['s']}..{raw['e']}; "
                                   f"expected {L} ({self.obs} + {self.pred}; set obs/pred)", "scene longer than the protocol")
                 continue
             step = (grid[1] - grid[0]) if len(grid) > 1 else max((e - s) / max(L - 1, 1), 1.0)
@@ -327,11 +453,11 @@ class _Reader:
             traj[has] = f.xy[rows_idx[has]]
             valid[has] = True
             arrays = {"traj": traj, "valid": valid}
-            local = row.get("pose_frame", "absolute") == "local"
+            local = row["local"]
             for kind, dim in (("3d", 3), ("2d", 2)):
                 if f.pose[kind] is None:
                     continue
-                sk = row.get(f"skeleton{kind}") if not self.options.get(f"skeleton{kind}") else None
+                sk = row[f"skeleton{kind}"] if not self.options.get(f"skeleton{kind}") else None
                 sk = sk or skel[kind]
                 if sk is None:
                     raise DataError(f"{path}: {f.joints[kind]} {kind} joints match no registered skeleton; "
@@ -361,9 +487,8 @@ class _Reader:
                 arrays[f"skeleton{kind}"] = sk
             if arrays is None:
                 continue
-            ttype, subs = _tag(row.get("tag"))
-            info = {"id": row["id"], "fps": float(row.get("fps") or FPS), "tag": (ttype, subs), "where": where,
-                    "pose2d_scale": row.get("pose2d_scale"), "stem": path.stem}
+            info = {"id": row["id"], "fps": row["fps"] or FPS, "tag": row["tag"], "where": where,
+                    "pose2d_scale": row["pose2d_scale"], "stem": path.stem}
             out.append((arrays, info))
         return out
 
@@ -454,7 +579,7 @@ def load(path, options: dict) -> Dataset:
     options = dict(options or {})
     root = Path(path)
     files = layout(root)
-    all_files = [p for fs in files.values() for p in fs]
+    _Reader(options)  # the options are checked before the cache is consulted
 
     def loader() -> Dataset:
         reader = _Reader(options)
@@ -465,24 +590,28 @@ def load(path, options: dict) -> Dataset:
             fps = counts.most_common(1)[0][0] if counts else FPS
         scenes = {split: reader.build(rs, fps) for split, rs in raw.items()}
         train = scenes.get("train", [])
-        val = scenes.get("val")
-        test = scenes.get("test")
-        seed = option_number(options, "seed", 0)
-        fv = option_number(options, "val_fraction", 0.1, float)
-        ft = option_number(options, "test_fraction", 0.1, float)
-        if val is None or test is None:
-            fracs = (fv if val is None else 0.0, ft if test is None else 0.0)
-            iv, it, itr = split_indices(len(train), fracs, seed)
-            if val is None:
-                val = [train[i] for i in iv]
-            if test is None:
-                test = [train[i] for i in it]
-            train = [train[i] for i in itr]
+        drawn = [split for split in ("val", "test") if scenes.get(split) is None]
+        if len(drawn) == 2 and sum(reader.fractions.values()) >= 1:
+            raise DataError(f"--data-opt val_fraction={reader.fractions['val']:g}, test_fraction="
+                            f"{reader.fractions['test']:g}: expected shares of train that sum to less than 1")
+        fracs = tuple(reader.fractions[split] if split in drawn else 0.0 for split in ("val", "test"))
+        iv, it, itr = split_indices(len(train), fracs, reader.seed)
+        val = scenes.get("val") if "val" not in drawn else [train[i] for i in iv]
+        test = scenes.get("test") if "test" not in drawn else [train[i] for i in it]
+        train = [train[i] for i in itr]
         warning = reader.problems.report("trajnetpp")
+        if not (train or val or test):
+            why = f" ({warning})" if warning else ""
+            raise DataError(f"{root}: no scene in {len(all_files(files))} file(s){why}; expected scene rows whose primary "
+                            f"has the {reader.obs} + {reader.pred} steps of the protocol")
         return Dataset(name="trajnetpp", protocol=Protocol(reader.obs, reader.pred, fps), train=train, val=val,
                        test=test, description=with_warning(f"Trajnet++ ndjson from {root}", warning))
 
-    return cached_load("trajnetpp", all_files, options, loader, version=VERSION)
+    return cached_load("trajnetpp", files, options, loader)
+
+
+def all_files(files: dict[str, list[Path]]) -> list[Path]:
+    return [p for fs in files.values() for p in fs]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -557,9 +686,9 @@ def write_predictions(scenes: Sequence[Scene], predictions, path, reference=None
         ref = Path(reference)
         for fpath in (p for fs in layout(ref).values() for p in fs):
             f = _File(fpath, Problems(True))
-            for _, row in f.scenes:
+            for _, row, checked in f.scenes:
                 prim = f.by_ped.get(_key(row["p"]), {})
-                grid = sorted(fr for fr in prim if float(row["s"]) <= fr <= float(row["e"]))
+                grid = sorted(fr for fr in prim if checked["s"] <= fr <= checked["e"])
                 ped_seen = []
                 for fr in grid:
                     for i in f.by_frame.get(fr, ()):
