@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -67,3 +69,88 @@ def test_bad_rows_named_and_skipped(tmp_path):
         csv_table.load(str(f), {"columns": "frame,agent,px,py"})
     d = csv_table.load(str(f), {"columns": "frame,agent,px,py", "skip_bad": "true"})
     assert "skipped 2" in d.description
+
+
+# -- issue 18: silent garbage and tracebacks ----------------------------------------------------
+
+COLS = {"columns": "frame,agent,px,py"}
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("frame_step", "0", "a number > 0"),
+    ("frame_step", "nan", "a number > 0"),
+    ("frame_step", "-2", "a number > 0"),  # was reported as a duplicated row
+    ("delimiter", "ab", "one character"),
+    ("delimiter", '"', "one character"),
+    ("pose3d", "{k}", "a pattern with"),  # KeyError before
+    ("pose3d", "j{i", "a pattern with"),
+    ("pose3d", "j{i}", r"\{i\} or \{name\}, and \{c\}, in the pattern \(it names the same column"),
+    ("fps", "inf", r"a number in \(0, 10000\]"),
+    ("fps", "1e308", r"a number in \(0, 10000\]"),
+    ("protocol_fps", "nan", r"a number in \(0, 10000\]"),
+    ("split", "nan,0,0", "three shares"),
+    ("split", "inf,1,1", "three shares"),
+    ("columns", "frame,frame,px,py", "four different columns"),
+    ("obs", "0", "an integer >= 1"),
+    ("stride", "-1", "an integer >= 1"),
+    ("neighbour_radius", "-1", "a number >= 0"),
+    ("units", "km", "m or px"),
+])
+def test_a_bad_option_is_one_line_naming_it(tmp_path, key, value, expected):
+    f = _table(tmp_path / "t.csv", frames=60, pose=True)
+    options = {**COLS, "obs": "4", "pred": "4", key: value}
+    if key == "pose3d":
+        options["skeleton3d"] = "h36m_17"
+    with pytest.raises(DataError, match=rf"^--data-opt {re.escape(key)}={re.escape(value)}: expected {expected}") as err:
+        csv_table.load(str(f), options)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("cell, column, expected", [
+    ("1e300", "'px' \\(x\\)", "a coordinate within"),  # inf after the float32 cast, then quietly invalid
+    ("-inf", "'py' \\(y\\)", "a coordinate within"),
+    ("abc", "'px' \\(x\\)", "a number"),
+    ("", "'frame' \\(frame\\)", "a number, not empty or NaN"),
+])
+def test_a_bad_cell_is_named_at_its_line_and_column(tmp_path, cell, column, expected):
+    f = _table(tmp_path / "t.csv", frames=60)
+    lines = f.read_text().split("\n")
+    cells = lines[5].split(",")
+    cells[{"'px' \\(x\\)": 2, "'py' \\(y\\)": 3, "'frame' \\(frame\\)": 0}[column]] = cell
+    lines[5] = ",".join(cells)
+    f.write_text("\n".join(lines))
+    with pytest.raises(DataError, match=rf"t.csv:6: column {column} is '{re.escape(cell)}'; expected {expected}"):
+        csv_table.load(str(f), COLS)
+
+
+def test_a_keypoint_beyond_range_is_named_and_an_extra_field_is_refused(tmp_path):
+    f = _table(tmp_path / "t.csv", frames=60, pose=True)
+    options = {**COLS, "pose3d": "j{i}_{c}", "skeleton3d": "h36m_17", "obs": "4", "pred": "4"}
+    lines = f.read_text().split("\n")
+    cells = lines[3].split(",")
+    cells[4 + 3 * 2 + 1] = "inf"  # j2_y
+    f.write_text("\n".join(lines[:3] + [",".join(cells)] + lines[4:]))
+    with pytest.raises(DataError, match=r"t.csv:4: column 'j2_y' is 'inf'; expected a coordinate within"):
+        csv_table.load(str(f), options)
+    f.write_text("\n".join(lines[:3] + [lines[3] + ",7"] + lines[4:]))
+    with pytest.raises(DataError, match=r"t.csv:4: 56 fields; expected 55"):
+        csv_table.load(str(f), options)
+
+
+def test_an_excel_export_with_a_byte_order_mark_and_crlf_reads_like_the_plain_table(tmp_path):
+    plain = _table(tmp_path / "plain.csv", frames=60)
+    excel = tmp_path / "excel.csv"
+    excel.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes().replace(b"\n", b"\r\n"))
+    a, b = (csv_table.load(str(p), COLS) for p in (plain, excel))
+    assert len(a.train) == len(b.train) > 0 and len(a.test) == len(b.test)
+    for x, y in zip(a.train + a.test, b.train + b.test):
+        np.testing.assert_array_equal(x.traj, y.traj)
+        assert x.meta.scene_id.split("/", 1)[1] == y.meta.scene_id.split("/", 1)[1]
+
+
+def test_a_duplicated_row_names_both_lines(tmp_path):
+    f = _table(tmp_path / "t.csv", frames=60)
+    lines = f.read_text().split("\n")
+    f.write_text("\n".join(lines[:9] + [lines[4]] + lines[9:]))
+    with pytest.raises(DataError, match=r"t.csv:10: agent 'id1' has a second row at frame 2 \(the first is line 5\)"):
+        csv_table.load(str(f), COLS)

@@ -72,3 +72,34 @@ def test_real_hotel_test_file():
     assert 800 < len(scenes) < 2000  # Social-GAN counts about 1076 hotel test windows' agents
     speeds = np.concatenate([np.linalg.norm(np.diff(s.traj[0], axis=0), axis=1) * 2.5 for s in scenes])
     assert 0.8 < np.percentile(speeds, 90) < 3.0  # walking speeds in m/s (many stand at the tram stop)
+
+
+def test_a_huge_coordinate_is_named_at_its_line_not_dropped(tmp_path):
+    root = _layout(tmp_path)
+    f = root / "hotel" / "train" / "x_train.txt"
+    lines = f.read_text().split("\n")
+    lines[2] = lines[2].replace("\t0.30\t", "\t1e300\t")  # was inf after the float32 cast: 10 scenes, not 12
+    f.write_text("\n".join(lines))
+    with pytest.raises(DataError, match=r"x_train.txt:3: field x is '1e300'; expected a coordinate within"):
+        eth_ucy.load(str(root), {"test": "hotel"})
+    lines[2] = lines[2].replace("1e300", "0.30").replace("10\t", "1e300\t", 1)
+    f.write_text("\n".join(lines))
+    with pytest.raises(DataError, match=r"x_train.txt:3: frame 1e\+300 puts 2 agents on a grid"):
+        eth_ucy.load(str(root), {"test": "hotel"})
+
+
+def test_a_byte_order_mark_and_crlf_change_nothing(tmp_path):
+    clean = eth_ucy.load(str(_layout(tmp_path / "a")), {"test": "hotel"})
+    root = _layout(tmp_path / "b")
+    f = root / "hotel" / "train" / "x_train.txt"
+    f.write_bytes(b"\xef\xbb\xbf" + f.read_bytes().replace(b"\n", b"\r\n"))
+    odd = eth_ucy.load(str(root), {"test": "hotel"})
+    assert len(odd.train) == len(clean.train) == 12
+    for x, y in zip(clean.train, odd.train):
+        np.testing.assert_array_equal(x.traj, y.traj)
+
+
+@pytest.mark.parametrize("key, value", [("obs", "0"), ("stride", "0"), ("neighbour_radius", "nan")])
+def test_bad_options_are_named(tmp_path, key, value):
+    with pytest.raises(DataError, match=rf"^--data-opt {key}={value}: expected"):
+        eth_ucy.load(str(_layout(tmp_path)), {"test": "hotel", key: value})

@@ -1,4 +1,5 @@
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -137,3 +138,136 @@ def test_real_trajnetpp_files():
     (t,) = public.test
     assert t.valid[:, :9].all() and not t.valid[:, 9:].any()  # observed-only test file
     assert t.meta.traj_type == 0  # tag 0 and no future: not categorised
+
+
+# -- issue 18: silent garbage and tracebacks ----------------------------------------------------
+
+NONE_DRAWN = {"val_fraction": "0", "test_fraction": "0"}
+
+
+def _plain(scene=None, tag=(2, [])):
+    row = {"id": 0, "p": 1, "s": 0, "e": 20, "fps": 2.5, "tag": list(tag), **(scene or {})}
+    rows = [json.dumps({"scene": row})]
+    rows += [json.dumps({"track": {"f": k, "p": p, "x": k * 0.1, "y": float(p)}}) for k in range(21) for p in (1, 9)]
+    return rows
+
+
+def _load_one(tmp_path, rows, options=None, name="a.ndjson"):
+    f = tmp_path / name
+    f.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    return trajnetpp.load(str(f), {**NONE_DRAWN, **(options or {})})
+
+
+def test_a_repeated_pedestrian_and_frame_is_named_and_skip_bad_keeps_the_first(tmp_path):
+    rows = _plain()
+    moved = json.loads(rows[5])
+    moved["track"]["x"] = 99.0
+    rows.insert(6, json.dumps(moved))  # pedestrian 1 at frame 2 again, elsewhere
+    with pytest.raises(DataError, match=r"a.ndjson:7: pedestrian 1 has a second row at frame 2 \(the first is line 6\)"):
+        _load_one(tmp_path, rows)
+    (s,) = _load_one(tmp_path, rows, {"skip_bad": "true"}).train
+    assert s.traj[0, 2, 0] == pytest.approx(0.2)
+
+
+def test_a_repeated_scene_row_is_named(tmp_path):
+    rows = _plain()
+    rows.append(rows[0])
+    with pytest.raises(DataError, match=r"a.ndjson:44: scene id 0 repeats the scene of line 1"):
+        _load_one(tmp_path, rows)
+
+
+@pytest.mark.parametrize("text", ["", "\n\n", "   \n"])
+def test_an_empty_file_is_an_error(tmp_path, text):
+    f = tmp_path / "train" / "empty.ndjson"
+    f.parent.mkdir()
+    f.write_text(text)
+    _write(tmp_path / "train" / "full.ndjson", _pose_rows())
+    with pytest.raises(DataError, match=r"empty.ndjson: the file is empty"):
+        trajnetpp.load(str(tmp_path), {})
+    with pytest.raises(DataError, match=r"empty.ndjson: the file is empty"):
+        trajnetpp.load(str(f), {})
+
+
+def test_a_file_of_tracks_without_scene_rows_is_an_error(tmp_path):
+    with pytest.raises(DataError, match=r"a.ndjson: no scene row"):
+        _load_one(tmp_path, _plain()[1:])
+
+
+@pytest.mark.parametrize("field, value, expected", [
+    ("fps", "fast", "a number > 0 and <= 10000"),
+    ("fps", [1], "a number > 0 and <= 10000"),
+    ("fps", 1e308, "a number > 0 and <= 10000"),
+    ("fps", 0, "a number > 0 and <= 10000"),
+    ("fps", True, "a number > 0 and <= 10000"),
+    ("tag", [3, ["a"]], r"a type 0..4 or \[type, \[sub-types 1..4\]\]"),
+    ("tag", [3, [None]], r"a type 0..4 or \[type, \[sub-types 1..4\]\]"),
+    ("tag", [7, []], r"a type 0..4"),
+    ("tag", "linear", r"a type 0..4"),
+    ("pose2d_scale", "big", "a number"),
+    ("pose2d_scale", -3, "a number > 0"),
+    ("id", [0], "an integer or a string"),
+    ("p", None, "an integer or a string"),
+    pytest.param("e", 10 ** 400, "a finite number", id="e-10**400"),
+    ("s", "0", "a number"),
+    ("s", 30, "s <= e"),
+    ("pose_frame", "world", '"absolute" or "local"'),
+    ("skeleton3d", 22, "a skeleton name"),
+])
+def test_a_bad_scene_field_is_one_line_naming_file_line_and_field(tmp_path, field, value, expected):
+    with pytest.raises(DataError) as err:
+        _load_one(tmp_path, _plain({field: value}))
+    message = str(err.value)
+    assert "\n" not in message
+    assert re.search(rf"a.ndjson:1: fields? '{field}'.* (is|are) .*; expected {expected}", message), message
+
+
+@pytest.mark.parametrize("text, field", [
+    pytest.param('"x": ' + "1" + "0" * 400, "x", id="x-10**400"),  # an integer too large for a float (OverflowError)
+    ('"x": 1e300', "x"),  # inf after the float32 cast
+    ('"x": Infinity', "x"),
+    ('"y": "1.0"', "y"),
+    ('"f": null', "f"),
+])
+def test_a_huge_or_ill_typed_track_number_is_named_at_its_line(tmp_path, text, field):
+    rows = _plain()
+    key = text.split(":")[0]
+    rows[3] = re.sub(key + r": [^,}]+", text, rows[3])
+    with pytest.raises(DataError, match=rf"a.ndjson:4: field '{field}' is .*; expected a"):
+        _load_one(tmp_path, rows)
+
+
+def test_a_raw_line_separator_inside_a_json_string_is_valid(tmp_path):
+    clean = _load_one(tmp_path, _plain(), name="clean.ndjson").train[0]
+    rows = _plain({"note": "one\u2028two\u2029three\x85four"})  # str.splitlines splits at each
+    text = "\r\n".join(rows).replace("\\u2028", "\u2028").replace("\\u2029", "\u2029")
+    f = tmp_path / "odd.ndjson"
+    f.write_bytes(b"\xef\xbb\xbf" + (text.replace("\\u0085", "\x85") + "\r\n").encode())
+    assert "\u2028" in f.read_text(encoding="utf-8")
+    (s,) = trajnetpp.load(str(f), NONE_DRAWN).train
+    np.testing.assert_array_equal(s.traj, clean.traj)
+    np.testing.assert_array_equal(s.valid, clean.valid)
+
+
+def test_a_binary_file_is_one_line(tmp_path):
+    f = tmp_path / "a.ndjson"
+    f.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(DataError, match=r"a.ndjson: not UTF-8 text \(byte 0x80 at offset 128\); expected Trajnet\+\+ ndjson"):
+        trajnetpp.load(str(f), {})
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"val_fraction": "nan"}, r"val_fraction=nan: expected a number in \[0, 1\)"),
+    ({"val_fraction": "-0.5"}, r"val_fraction=-0.5: expected a number in \[0, 1\)"),
+    ({"val_fraction": "1.5"}, r"val_fraction=1.5: expected a number in \[0, 1\)"),
+    ({"test_fraction": "1"}, r"test_fraction=1: expected a number in \[0, 1\)"),
+    ({"val_fraction": "0.6", "test_fraction": "0.5"}, "val_fraction=0.6, test_fraction=0.5: expected shares of train"),
+    ({"fps": "inf"}, r"fps=inf: expected a number in \(0, 10000\]"),
+    ({"obs": "0"}, "obs=0: expected an integer >= 1"),
+    ({"seed": "-1"}, "seed=-1: expected an integer >= 0"),
+    ({"pose2d_scale": "big"}, "pose2d_scale=big: expected a number > 0 or auto"),
+])
+def test_bad_options_are_one_line_even_with_a_cache(tmp_path, options, message):
+    f = _write(tmp_path / "a.ndjson", _plain())
+    trajnetpp.load(str(f), {"val_fraction": "0.5", "test_fraction": "0.2"})  # a cache entry exists
+    with pytest.raises(DataError, match="--data-opt " + message):
+        trajnetpp.load(str(f), {"val_fraction": "0.5", "test_fraction": "0.2", **options})

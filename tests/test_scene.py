@@ -51,3 +51,9 @@ def test_skeleton_registry_names_joints_and_subsets():
     assert get_skeleton("jta_22").pelvis_indices and get_skeleton("coco_17").pelvis_indices
     with pytest.raises(KeyError):
         h36m.index("tail")
+
+
+@pytest.mark.parametrize("fps", [float("inf"), float("nan"), 1e308, 0.0, -2.5])
+def test_protocol_refuses_a_frame_rate_that_is_no_rate(fps):
+    with pytest.raises(SceneError, match="fps must be > 0 and <= 10000"):
+        Protocol(8, 12, fps)
