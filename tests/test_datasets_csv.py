@@ -154,3 +154,12 @@ def test_a_duplicated_row_names_both_lines(tmp_path):
     f.write_text("\n".join(lines[:9] + [lines[4]] + lines[9:]))
     with pytest.raises(DataError, match=r"t.csv:10: agent 'id1' has a second row at frame 2 \(the first is line 5\)"):
         csv_table.load(str(f), COLS)
+
+
+def test_a_nul_byte_is_named_at_its_line(tmp_path):
+    f = _table(tmp_path / "t.csv", frames=60)
+    lines = f.read_text().split("\n")
+    lines[6] = lines[6].replace("id1", "id\x001")  # would be another agent
+    f.write_text("\n".join(lines))
+    with pytest.raises(DataError, match=r"t.csv:7: a NUL byte; expected a table"):
+        csv_table.load(str(f), COLS)

@@ -95,8 +95,9 @@ class Problems:
 def read_lines(path: Path, what: str) -> list[str]:
     """The lines of a UTF-8 text file: a leading byte-order mark (an Excel export) is dropped, and
     lines end at ``\n`` (``\r\n`` too) only, never at the other separators ``str.splitlines``
-    knows (U+2028 inside a JSON string, a form feed). Not UTF-8 (a binary file): one DataError
-    saying what was ``what`` expected."""
+    knows (U+2028 inside a JSON string, a form feed). Not UTF-8 (a binary file) or a NUL byte
+    anywhere (no text format holds one; inside a table cell it would make another agent id): one
+    DataError saying ``what`` was expected."""
     try:
         data = path.read_bytes()
     except OSError as e:
@@ -106,6 +107,9 @@ def read_lines(path: Path, what: str) -> list[str]:
     except UnicodeDecodeError as e:
         raise DataError(f"{path}: not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); "
                         f"expected {what}") from None
+    nul = text.find("\x00")
+    if nul >= 0:
+        raise DataError(f"{path}:{text.count(chr(10), 0, nul) + 1}: a NUL byte; expected {what}")
     lines = text.split("\n")
     return [line[:-1] if line.endswith("\r") else line for line in lines]
 

@@ -62,7 +62,7 @@ def read_file(path: Path, problems: Problems):
                 bad = f"field {field} is {cell!r}; expected a number (fields: frame ped_id x y)"
                 break
             limit = MAX_COORD if field in ("x", "y") else math.inf
-            if not abs(v) <= limit:
+            if not (math.isfinite(v) and abs(v) <= limit):
                 bad = f"field {field} is {cell!r}; expected " + (
                     f"a coordinate within ±{MAX_COORD:g}" if field in ("x", "y") else "a finite number")
                 break

@@ -41,7 +41,8 @@ from socialpose_core.scene import MAX_COORD, MAX_FPS, Dataset, Protocol, Scene, 
 
 OBS, PRED, FPS = 9, 12, 2.5
 SKELETON_BY_J = {("3d", 22): "jta_22", ("2d", 22): "jta_22", ("3d", 17): "h36m_17", ("2d", 17): "coco_17"}
-_POSE_KEY = re.compile(r"^(x|y|z|xx|yy|v)(\d+)$")
+MAX_JOINTS = 1000  # a pose field x12345678 is a typo, not a skeleton
+_POSE_KEY = re.compile(r"^(x|y|z|xx|yy|v)(0|[1-9][0-9]{0,5})$")
 # rotations taking a file's 3D joint axes to x, y horizontal and z up
 _UP = {
     "z": np.eye(3, dtype=np.float32),
@@ -225,9 +226,12 @@ class _File:
                 self.scenes.append((lineno, obj["scene"], checked))
                 continue
             row = obj["track"]
-            if not isinstance(row, dict) or any(k not in row for k in ("f", "p", "x", "y")):
-                have = sorted(row) if isinstance(row, dict) else _show(row)
-                problems.bad(where, f"track row lacks a field; expected f, p, x, y, got {have}", "track row missing a field")
+            if not isinstance(row, dict):
+                problems.bad(where, f"track row is {_show(row)}; expected an object with f, p, x, y", "track row not an object")
+                continue
+            missing = [k for k in ("f", "p", "x", "y") if k not in row]
+            if missing:
+                problems.bad(where, f"track row lacks {missing}; expected f, p, x, y", "track row missing a field")
                 continue
             if isinstance(row["p"], bool) or not isinstance(row["p"], (int, str)):
                 problems.bad(where, f"field 'p' is {_show(row['p'])}; expected an integer or a string",
@@ -301,12 +305,16 @@ class _File:
             present = [n for n in names if n in fields]
             if not present:
                 continue
-            counts = {n: len(fields.get(n, {})) for n in names}
-            j = counts[present[0]]
-            if any(counts[n] != j or sorted(fields.get(n, {})) != list(range(j)) for n in names):
+            j = 1 + max(i for n in present for i in fields[n])
+            if j > MAX_JOINTS:
+                problems.bad(where, f"{kind} joints: a field names joint {j - 1}; expected at most {MAX_JOINTS} joints",
+                             f"{kind} joint index too large")
+                return None
+            missing = [f"{n}{i}" for n in names for i in range(j) if i not in fields.get(n, {})]
+            if missing:
                 desc = ", ".join(f"{n}0..{n}{j - 1}" for n in names)
-                problems.bad(where, f"{kind} joints: expected {desc}; got " +
-                             ", ".join(f"{counts[n]} '{n}' fields" for n in names), f"{kind} joint fields incomplete")
+                shown = ", ".join(repr(m) for m in missing[:3]) + (", ..." if len(missing) > 3 else "")
+                problems.bad(where, f"{kind} joints: lacks {shown}; expected {desc}", f"{kind} joint fields incomplete")
                 return None
             if self.joints[kind] is None:
                 self.joints[kind] = j
@@ -467,7 +475,7 @@ class _Reader:
                 try:
                     jn = get_skeleton(sk).num_joints
                 except KeyError as err:
-                    raise DataError(f"{where}: {err.args[0]}") from None
+                    raise DataError(f"{where}: field 'skeleton{kind}': {err.args[0]}") from None
                 if jn != f.joints[kind]:
                     self.problems.bad(where, f"wrong joint count: the file has {f.joints[kind]} {kind} joints, skeleton "
                                       f"{sk!r} has {jn}", "wrong joint count")
