@@ -37,6 +37,7 @@ WRONG_TYPES = ["\"1\"", "\"\"", "[]", "[1]", "{}", "{\"x\": 1}", "true", "false"
 NON_FINITE = ["NaN", "Infinity", "-Infinity", "1e400", "-1e400", "1" + "0" * 400]  # JSON text past float
 BEYOND_COORD = ["1e300", "-1e300", "1e7", "-2000000"]  # finite, but past scene.MAX_COORD
 LINE_SEPARATORS = ["\u2028", "\u2029", "\x85"]  # str.splitlines splits at them; legal raw inside a JSON string
+NOT_LINE_ENDS = st.sampled_from(LINE_SEPARATORS + ["\r", "\x0b", "\x0c", "\x1e"])  # only \n ends a line
 ODD_STRINGS = st.sampled_from(LINE_SEPARATORS + ["\"", "\\", "\u00e9", "\U0001f600", "\t", " "]).map(
     lambda c: f"a{c}b")
 

@@ -163,3 +163,11 @@ def test_a_nul_byte_is_named_at_its_line(tmp_path):
     f.write_text("\n".join(lines))
     with pytest.raises(DataError, match=r"t.csv:7: a NUL byte; expected a table"):
         csv_table.load(str(f), COLS)
+
+
+def test_a_carriage_return_inside_a_row_is_refused_not_the_end_of_the_row(tmp_path):
+    f = _table(tmp_path / "t.csv", frames=60)
+    lines = f.read_text().split("\n")
+    f.write_text("\n".join(lines[:5] + [lines[5] + "\r" + lines[6]] + lines[7:]))  # the second half was dropped
+    with pytest.raises(DataError, match=r"t.csv:6: cannot split the row"):
+        csv_table.load(str(f), COLS)

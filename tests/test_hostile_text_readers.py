@@ -168,7 +168,12 @@ def trajnet_breaks(draw):
     i = draw(st.integers(0, len(lines) - 1))
     obj = json.loads(lines[i])
     outer = "scene" if "scene" in obj else "track"
-    how = draw(st.sampled_from(["field", "field", "field", "drop", "duplicate"]))
+    how = draw(st.sampled_from(["field", "field", "field", "drop", "duplicate", "joined"]))
+    if how == "joined" and i < len(lines) - 1:
+        sep = draw(hs.NOT_LINE_ENDS)
+        return (f"lines {i + 1}, {i + 2} joined by {sep!r}", (lambda ls: ls[:i] + [ls[i] + sep + ls[i + 1]] + ls[i + 2:]),
+                [f"a.ndjson:{i + 1}:"])
+    how = "duplicate" if how == "joined" else how
     if how == "field":
         key, raw = draw(_trajnet_field(outer, pose="x0" in obj[outer]))
         text = hs.nested_json_with(obj, outer, key, raw)
@@ -206,8 +211,12 @@ def table_breaks(draw, name: str):
     first = 1 if name == "csv" else 0  # the csv table has a header row
     rows = 80 if name == "csv" else 50
     i = draw(st.integers(first, first + rows - 1))
-    how = draw(st.sampled_from(["cell", "cell", "cell", "fewer", "more", "duplicate"]))
+    how = draw(st.sampled_from(["cell", "cell", "cell", "fewer", "more", "duplicate", "joined"]))
     line = f"{file}:{i + 1}:"
+    if how == "joined" and i < first + rows - 1:
+        sep = draw(hs.NOT_LINE_ENDS)
+        return f"lines {i + 1}, {i + 2} joined by {sep!r}", (lambda ls: ls[:i] + [ls[i] + sep + ls[i + 1]] + ls[i + 2:]), [line]
+    how = "duplicate" if how == "joined" else how
     if how == "cell":
         column, cell = draw(_table_field(name))
 

@@ -19,7 +19,6 @@ train and test windows never overlap. A table that yields no scene raises an err
 from __future__ import annotations
 
 import csv
-import io
 import math
 from pathlib import Path
 from typing import Optional
@@ -210,11 +209,11 @@ def table_options(options: dict) -> dict:
         try:
             names = [[pattern.format(i=j, c=c, name=skel.joints[j]) for c in comps] for j in range(skel.num_joints)]
         except (KeyError, IndexError, ValueError, AttributeError) as e:
-            raise DataError(f"--data-opt pose{kind}={pattern}: not a pattern ({type(e).__name__}: {e}); expected "
-                            "one with {i} (joint index) or {name} (joint name) and {c} (x, y, z), e.g. j{i}_{c}") from None
+            raise DataError(f"--data-opt pose{kind}={pattern}: expected a pattern with {{i}} (joint index) or {{name}} "
+                            f"(joint name) and {{c}} (x, y, z), e.g. j{{i}}_{{c}} ({type(e).__name__}: {e})") from None
         if len({n for row in names for n in row}) != skel.num_joints * len(comps):
-            raise DataError(f"--data-opt pose{kind}={pattern}: names the same column for several joints or axes; "
-                            "expected {i} or {name}, and {c}, in the pattern")
+            raise DataError(f"--data-opt pose{kind}={pattern}: expected {{i}} or {{name}}, and {{c}}, in the pattern "
+                            "(it names the same column for several joints or axes)")
         out["pose"][kind] = (names, skel_name)
     return out
 
@@ -231,7 +230,9 @@ def _delimiter(value: str, first_line: str) -> Optional[str]:
 def _split_line(line: str, delim: Optional[str]) -> list[str]:
     if delim is None:
         return line.split()
-    return [c.strip() for c in next(csv.reader(io.StringIO(line), delimiter=delim))] if line else []
+    # a list of one line, not a StringIO: a stray carriage return inside the row must be an error
+    # (csv.Error), not the end of the record that silently drops the rest of the row
+    return [c.strip() for c in next(csv.reader([line], delimiter=delim))] if line else []
 
 
 def _float(text: str) -> float:
