@@ -171,3 +171,14 @@ def test_a_carriage_return_inside_a_row_is_refused_not_the_end_of_the_row(tmp_pa
     f.write_text("\n".join(lines[:5] + [lines[5] + "\r" + lines[6]] + lines[7:]))  # the second half was dropped
     with pytest.raises(DataError, match=r"t.csv:6: cannot split the row"):
         csv_table.load(str(f), COLS)
+
+
+def test_a_stray_frame_is_named_not_taken_as_the_frame_step(tmp_path):
+    f = _table(tmp_path / "t.csv", frames=60)  # frames 0, 2, 4, ...
+    lines = f.read_text().split("\n")
+    lines[20] = "3" + lines[20][lines[20].index(","):]  # the frame step became 1: every track had gaps
+    f.write_text("\n".join(lines))
+    with pytest.raises(DataError, match=r"t.csv:21: frame 3 is off the frame step 2"):
+        csv_table.load(str(f), COLS)
+    d = csv_table.load(str(f), {**COLS, "skip_bad": "true"})
+    assert "skipped 1" in d.description and d.protocol.fps == 2.5

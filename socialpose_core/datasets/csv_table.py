@@ -8,8 +8,8 @@ seconds with ``time=true``), the agent id and the position. Optional: ``class=CO
 ``pose2d=PATTERN`` with ``skeleton2d=NAME``. Empty cells and ``nan`` in keypoint columns are
 missing joints; in frame, id, x, y columns they are bad rows.
 
-Rows are placed on a frame grid of step ``frame_step`` (default: the smallest difference of
-consecutive frames), read at ``fps`` (frames per second of the source, i.e. of one frame step:
+Rows are placed on a frame grid of step ``frame_step`` (default: the most common difference
+between an agent's consecutive frames, so that a stray row off the grid is named, not a halved step), read at ``fps`` (frames per second of the source, i.e. of one frame step:
 default 2.5), resampled to the protocol's fps and cut into windows of ``obs + pred`` steps.
 Splits are contiguous blocks of time (``split=0.8,0.1,0.1``; windows never cross a block), so
 train and test windows never overlap. A table that yields no scene raises an error saying why
@@ -39,7 +39,7 @@ OPTIONS = {
     "header": "the first row is a header: true, false or auto (default auto)",
     "delimiter": "field separator: ',', 'tab', ';', 'space' or auto (default auto)",
     "fps": "frames per second of one frame step of the table (default 2.5; ignored with time=true)",
-    "frame_step": "frame numbers between consecutive samples (default: the smallest difference found)",
+    "frame_step": "frame numbers between consecutive samples (default: the most common step of an agent's frames)",
     "obs": "observed steps (default 8)",
     "pred": "predicted steps (default 12)",
     "protocol_fps": "fps of the windows; the table is resampled to it (default: the table's fps)",
@@ -83,8 +83,7 @@ def rows_to_tracks(frames: np.ndarray, ids: list, xy: np.ndarray, *, name: str, 
     if not len(uniq):
         raise DataError(f"{name}: no usable row")
     if frame_step is None:
-        d = np.diff(uniq)
-        frame_step = float(d.min()) if len(d) else 1.0
+        frame_step = usual_step(frames[keep], [a for a, k in zip(ids, keep) if k])
     f0 = uniq[0]
     with np.errstate(invalid="ignore", over="ignore"):
         k = (frames - f0) / frame_step
@@ -134,6 +133,25 @@ def rows_to_tracks(frames: np.ndarray, ids: list, xy: np.ndarray, *, name: str, 
     return Tracks(frames=f0 + np.arange(t) * frame_step, positions=positions, valid=valid,
                   agent_ids=list(agent_keys), agent_class=agent_class, fps=fps, name=name,
                   pose2d_scale=pose2d_scale, **kw)
+
+
+def usual_step(frames: np.ndarray, ids: list) -> float:
+    """The most common difference between an agent's consecutive frames (the smallest of equals).
+
+    Not the smallest difference of any two frames: one stray row at frame 3 of a table sampled
+    every 2 frames would halve the step, so that every track has gaps and, where scenes still fit,
+    the time scale doubles; with the usual step that row is off the grid and named."""
+    codes = {a: i for i, a in enumerate(dict.fromkeys(ids))}
+    agent = np.array([codes[a] for a in ids], dtype=np.int64)
+    order = np.lexsort((frames, agent))
+    f, a = frames[order], agent[order]
+    d = np.diff(f)[np.diff(a) == 0]
+    d = np.round(d[d > 0], 9)  # time columns in seconds: 0.4 and 0.39999999 are one step
+    if not len(d):
+        u = np.diff(np.unique(frames))
+        return float(u.min()) if len(u) else 1.0
+    values, counts = np.unique(d, return_counts=True)
+    return float(values[np.argmax(counts)])
 
 
 def explain_no_scenes(tracks: Tracks, protocol: Protocol, source: str) -> str:
@@ -350,8 +368,7 @@ def read_table(path: Path, options: dict, problems: Problems) -> Tracks:
     frames_arr = np.asarray(frames)
     if opts["time"]:
         if step is None:
-            d = np.diff(np.unique(frames_arr))
-            step = float(d.min()) if len(d) else 1.0
+            step = usual_step(frames_arr, ids)
         fps = 1.0 / step
         if not fps <= MAX_FPS:
             raise DataError(f"{path}: time steps of {step:g} s are {fps:g} fps; expected at most {MAX_FPS:g} "
