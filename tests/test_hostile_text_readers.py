@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import functools
 import json
+import os
+import re
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -30,10 +33,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-import hostile_strategies as hs
-from socialpose_core.datasets import load_dataset
+sys.path.insert(0, str(Path(__file__).parent))  # the readers' own tests write the clean tables
 
-sys.path.insert(0, str(Path(__file__).parent))
+import hostile_strategies as hs  # noqa: E402
+from socialpose_core.datasets import load_dataset  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -390,3 +393,28 @@ def test_any_option_value_gives_scenes_or_one_line(name, data):
     load, target, folder = _run(name, lambda t: None, {key: value})
     with folder:
         hs.loads_or_refuses(load, case=f"{name}: {key}={value!r}", option=key, path_names=(str(Path(folder.name)),))
+
+
+# -- how the user sees it ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name, edit, options, expected", [
+    ("trajnetpp", lambda t: _put(t, _lines(t)[:6] + [_lines(t)[5]] + _lines(t)[6:]), [],
+     r"^error: \S+a\.ndjson:7: pedestrian 3 has a second row at frame 0 \(the first is line 6\)"),
+    ("csv", lambda t: None, ["frame_step=-2"], r"^error: --data-opt frame_step=-2: expected a number > 0$"),
+    ("eth_ucy", lambda t: _put(t, [_lines(t)[0].replace("\t0.00\t0.00", "\t1e300\t0.00")] + _lines(t)[1:]), [],
+     r"^error: \S+x_train\.txt:1: field x is '1e300'; expected a coordinate within"),
+], ids=["trajnetpp repeated row", "csv frame_step", "eth_ucy 1e300"])
+def test_the_cli_prints_one_line_and_exits_2(name, edit, options, expected):
+    _, spec, base = READERS[name]
+    folder = tempfile.TemporaryDirectory(prefix="hostile-cli-")
+    with folder:
+        root = Path(folder.name)
+        edit(READERS[name][0](root))
+        args = [f"--data-opt={k}={v}" for k, v in base.items()] + [f"--data-opt={o}" for o in options]
+        out = subprocess.run([sys.executable, "-m", "socialpose_core.cli", "datasets", "show", spec.format(root=root),
+                              *args], capture_output=True, text=True, timeout=300,
+                             env={**os.environ, "SOCIALPOSE_CACHE": "off"})
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().split("\n")
+    assert len(lines) == 1 and re.search(expected, lines[0]), out.stderr
