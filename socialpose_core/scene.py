@@ -21,6 +21,8 @@ MAX_COORD = 1e6
 # Frame rates beyond this are a wrong number (a time unit mixed up, 1e308): no recording of people
 # walking is sampled that fast, and the resampling ratio of such a rate is meaningless.
 MAX_FPS = 1e4
+# Observed or predicted steps beyond this are a wrong number: readers build time grids of that length.
+MAX_STEPS = 10_000
 
 # Trajnet++ trajectory types (scene tag); 0 when a dataset does not categorise its scenes.
 TRAJ_TYPES = {0: "unknown", 1: "static", 2: "linear", 3: "interacting", 4: "other"}
@@ -40,8 +42,8 @@ class Protocol:
     units: str = "m"  # "m" for metres on the ground plane, "px" for pixel-space data
 
     def __attrs_post_init__(self):
-        if self.obs_len < 1 or self.pred_len < 1:
-            raise SceneError(f"protocol: obs_len and pred_len must be >= 1, got {self.obs_len} + {self.pred_len}")
+        if not (1 <= self.obs_len <= MAX_STEPS and 1 <= self.pred_len <= MAX_STEPS):
+            raise SceneError(f"protocol: obs_len and pred_len must be in 1..{MAX_STEPS}, got {self.obs_len} + {self.pred_len}")
         if not 0 < self.fps <= MAX_FPS:
             raise SceneError(f"protocol: fps must be > 0 and <= {MAX_FPS:g}, got {self.fps}")
         if self.units not in ("m", "px"):

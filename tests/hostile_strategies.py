@@ -124,14 +124,14 @@ OUTCOMES: collections.Counter = collections.Counter()
 FAILURES: list[str] = []
 
 
-def _write_report():
+def write_report():
     if _REPORT:
         with open(_REPORT, "w") as f:
             json.dump({"outcomes": dict(OUTCOMES), "failures": FAILURES[:50]}, f, indent=1)
 
 
 if _REPORT:
-    atexit.register(_write_report)
+    atexit.register(write_report)
 
 
 def fail(kind: str, text: str):

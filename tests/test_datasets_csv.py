@@ -91,7 +91,7 @@ COLS = {"columns": "frame,agent,px,py"}
     ("split", "nan,0,0", "three shares"),
     ("split", "inf,1,1", "three shares"),
     ("columns", "frame,frame,px,py", "four different columns"),
-    ("obs", "0", "an integer >= 1"),
+    ("obs", "0", r"an integer in \[1, 10000\]"),
     ("stride", "-1", "an integer >= 1"),
     ("neighbour_radius", "-1", "a number >= 0"),
     ("units", "km", "m or px"),

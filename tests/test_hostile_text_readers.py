@@ -42,6 +42,8 @@ from socialpose_core.datasets import load_dataset  # noqa: E402
 @pytest.fixture(autouse=True)
 def _no_cache(monkeypatch):
     monkeypatch.setenv("SOCIALPOSE_CACHE", "off")
+    yield
+    hs.write_report()  # after every test: a long run that is stopped keeps its counts
 
 
 # -- the clean files ---------------------------------------------------------------------------

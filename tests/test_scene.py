@@ -57,3 +57,9 @@ def test_skeleton_registry_names_joints_and_subsets():
 def test_protocol_refuses_a_frame_rate_that_is_no_rate(fps):
     with pytest.raises(SceneError, match="fps must be > 0 and <= 10000"):
         Protocol(8, 12, fps)
+
+
+@pytest.mark.parametrize("obs, pred", [(0, 12), (8, 0), (8, 10 ** 50)])
+def test_protocol_refuses_a_step_count_out_of_range(obs, pred):
+    with pytest.raises(SceneError, match="must be in 1..10000"):
+        Protocol(obs, pred, 2.5)

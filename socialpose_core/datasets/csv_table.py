@@ -28,7 +28,7 @@ import numpy as np
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool, option_number
 from socialpose_core.datasets.cache import Problems, cached_load, read_lines, skip_bad_option, with_warning
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
-from socialpose_core.scene import CYCLIST, MAX_COORD, MAX_FPS, PEDESTRIAN, Dataset, Protocol
+from socialpose_core.scene import CYCLIST, MAX_COORD, MAX_FPS, MAX_STEPS, PEDESTRIAN, Dataset, Protocol
 
 CLASS_NAMES = {"pedestrian": PEDESTRIAN, "ped": PEDESTRIAN, "0": PEDESTRIAN, "cyclist": CYCLIST, "bike": CYCLIST,
                "biker": CYCLIST, "1": CYCLIST}
@@ -206,7 +206,8 @@ def table_options(options: dict) -> dict:
         "fps": option_number(options, "fps", 2.5, float, low=0, low_open=True, high=MAX_FPS),
         "frame_step": option_number(options, "frame_step", None, float, low=0, low_open=True),
         "protocol_fps": option_number(options, "protocol_fps", None, float, low=0, low_open=True, high=MAX_FPS),
-        "obs": option_number(options, "obs", 8, low=1), "pred": option_number(options, "pred", 12, low=1),
+        "obs": option_number(options, "obs", 8, low=1, high=MAX_STEPS),
+        "pred": option_number(options, "pred", 12, low=1, high=MAX_STEPS),
         "stride": option_number(options, "stride", 1, low=1),
         "neighbour_radius": option_number(options, "neighbour_radius", None, float, low=0),
         "units": options.get("units", "m"), "shares": _shares(options), "class": options.get("class"), "pose": {},

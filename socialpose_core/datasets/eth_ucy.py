@@ -23,7 +23,7 @@ from socialpose_core.datasets import DataError, DatasetSpec, option_number
 from socialpose_core.datasets.cache import Problems, cached_load, read_lines, skip_bad_option, with_warning
 from socialpose_core.datasets.csv_table import rows_to_tracks
 from socialpose_core.datasets.tracks import tracks_to_scenes
-from socialpose_core.scene import MAX_COORD, Dataset, Protocol
+from socialpose_core.scene import MAX_COORD, MAX_STEPS, Dataset, Protocol
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 PROTOCOL = Protocol(8, 12, 2.5)
@@ -83,7 +83,8 @@ def read_file(path: Path, problems: Problems):
 
 def eth_options(options: dict) -> dict:
     """The options, checked (one DataError naming the option) before the cache is consulted."""
-    return {"obs": option_number(options, "obs", 8, low=1), "pred": option_number(options, "pred", 12, low=1),
+    return {"obs": option_number(options, "obs", 8, low=1, high=MAX_STEPS),
+            "pred": option_number(options, "pred", 12, low=1, high=MAX_STEPS),
             "stride": option_number(options, "stride", 1, low=1),
             "neighbour_radius": option_number(options, "neighbour_radius", None, float, low=0)}
 

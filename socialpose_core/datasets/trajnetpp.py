@@ -37,7 +37,7 @@ from socialpose_core.datasets import DataError, DatasetSpec, option_bool, option
 from socialpose_core.datasets.cache import (Problems, cached_load, read_lines, skip_bad_option, split_indices,
                                             with_warning)
 from socialpose_core.datasets.tracks import categorise_trajectory, local_pose
-from socialpose_core.scene import MAX_COORD, MAX_FPS, Dataset, Protocol, Scene, SceneError, SceneMeta
+from socialpose_core.scene import MAX_COORD, MAX_FPS, MAX_STEPS, Dataset, Protocol, Scene, SceneError, SceneMeta
 
 OBS, PRED, FPS = 9, 12, 2.5
 SKELETON_BY_J = {("3d", 22): "jta_22", ("2d", 22): "jta_22", ("3d", 17): "h36m_17", ("2d", 17): "coco_17"}
@@ -384,8 +384,8 @@ class _Reader:
     def __init__(self, options: dict, dataset_name: str = "trajnetpp"):
         self.options = options
         self.name = dataset_name
-        self.obs = option_number(options, "obs", OBS, low=1)
-        self.pred = option_number(options, "pred", PRED, low=1)
+        self.obs = option_number(options, "obs", OBS, low=1, high=MAX_STEPS)
+        self.pred = option_number(options, "pred", PRED, low=1, high=MAX_STEPS)
         self.fps = option_number(options, "fps", None, float, low=0, low_open=True, high=MAX_FPS)
         self.seed = option_number(options, "seed", 0, low=0)
         self.fractions = {split: option_number(options, f"{split}_fraction", 0.1, float, low=0, high=1, high_open=True)
