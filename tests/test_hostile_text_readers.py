@@ -404,9 +404,7 @@ def test_any_option_value_gives_scenes_or_one_line(name, data):
     ("trajnetpp", lambda t: _put(t, _lines(t)[:6] + [_lines(t)[5]] + _lines(t)[6:]), [],
      r"^error: \S+a\.ndjson:7: pedestrian 3 has a second row at frame 0 \(the first is line 6\)"),
     ("csv", lambda t: None, ["frame_step=-2"], r"^error: --data-opt frame_step=-2: expected a number > 0$"),
-    ("eth_ucy", lambda t: _put(t, [_lines(t)[0].replace("\t0.00\t0.00", "\t1e300\t0.00")] + _lines(t)[1:]), [],
-     r"^error: \S+x_train\.txt:1: field x is '1e300'; expected a coordinate within"),
-], ids=["trajnetpp repeated row", "csv frame_step", "eth_ucy 1e300"])
+], ids=["trajnetpp repeated row", "csv frame_step"])  # each a process (~2 s); the other cases: the readers' tests
 def test_the_cli_prints_one_line_and_exits_2(name, edit, options, expected):
     _, spec, base = READERS[name]
     folder = tempfile.TemporaryDirectory(prefix="hostile-cli-")
