@@ -136,8 +136,8 @@ def test_real_bandai_2_turns():
     ("limit", "0", "limit=0: expected an integer >= 1"),
     ("scale", "nan", "scale=nan: expected a finite number > 0"),  # was: "no clip long enough"
     ("scale", "-0.01", "scale=-0.01: expected a finite number > 0"),
-    ("fps", "inf", "fps=inf: expected a finite number > 0 and <= 1000"),  # was: ZeroDivisionError
-    ("fps", "0", "fps=0: expected a finite number > 0"),
+    ("fps", "inf", "fps=inf: expected a finite number in \\(0, 1000\\]"),  # was: ZeroDivisionError
+    ("fps", "0", r"fps=0: expected a finite number in \(0, 1000\]"),
     ("obs", "0", "obs=0: expected an integer >= 1"),
     ("stride", "0", "stride=0: expected an integer >= 1"),
     ("seed", "-1", "seed=-1: expected an integer >= 0"),

@@ -77,23 +77,23 @@ COLS = {"columns": "frame,agent,px,py"}
 
 
 @pytest.mark.parametrize("key, value, expected", [
-    ("frame_step", "0", "a number > 0"),
-    ("frame_step", "nan", "a number > 0"),
-    ("frame_step", "-2", "a number > 0"),  # was reported as a duplicated row
+    ("frame_step", "0", "a finite number > 0"),
+    ("frame_step", "nan", "a finite number > 0"),
+    ("frame_step", "-2", "a finite number > 0"),  # was reported as a duplicated row
     ("delimiter", "ab", "one character"),
     ("delimiter", '"', "one character"),
     ("pose3d", "{k}", "a pattern with"),  # KeyError before
     ("pose3d", "j{i", "a pattern with"),
     ("pose3d", "j{i}", r"\{i\} or \{name\}, and \{c\}, in the pattern \(it names the same column"),
-    ("fps", "inf", r"a number in \(0, 10000\]"),
-    ("fps", "1e308", r"a number in \(0, 10000\]"),
-    ("protocol_fps", "nan", r"a number in \(0, 10000\]"),
+    ("fps", "inf", r"a finite number in \(0, 10000\]"),
+    ("fps", "1e308", r"a finite number in \(0, 10000\]"),
+    ("protocol_fps", "nan", r"a finite number in \(0, 10000\]"),
     ("split", "nan,0,0", "three shares"),
     ("split", "inf,1,1", "three shares"),
     ("columns", "frame,frame,px,py", "four different columns"),
     ("obs", "0", r"an integer in \[1, 10000\]"),
     ("stride", "-1", "an integer >= 1"),
-    ("neighbour_radius", "-1", "a number >= 0"),
+    ("neighbour_radius", "-1", "a finite number >= 0"),
     ("units", "km", "m or px"),
 ])
 def test_a_bad_option_is_one_line_naming_it(tmp_path, key, value, expected):

@@ -256,12 +256,12 @@ def test_a_binary_file_is_one_line(tmp_path):
 
 
 @pytest.mark.parametrize("options, message", [
-    ({"val_fraction": "nan"}, r"val_fraction=nan: expected a number in \[0, 1\)"),
-    ({"val_fraction": "-0.5"}, r"val_fraction=-0.5: expected a number in \[0, 1\)"),
-    ({"val_fraction": "1.5"}, r"val_fraction=1.5: expected a number in \[0, 1\)"),
-    ({"test_fraction": "1"}, r"test_fraction=1: expected a number in \[0, 1\)"),
+    ({"val_fraction": "nan"}, r"val_fraction=nan: expected a finite number in \[0, 1\)"),
+    ({"val_fraction": "-0.5"}, r"val_fraction=-0.5: expected a finite number in \[0, 1\)"),
+    ({"val_fraction": "1.5"}, r"val_fraction=1.5: expected a finite number in \[0, 1\)"),
+    ({"test_fraction": "1"}, r"test_fraction=1: expected a finite number in \[0, 1\)"),
     ({"val_fraction": "0.6", "test_fraction": "0.5"}, "val_fraction=0.6, test_fraction=0.5: expected shares of train"),
-    ({"fps": "inf"}, r"fps=inf: expected a number in \(0, 10000\]"),
+    ({"fps": "inf"}, r"fps=inf: expected a finite number in \(0, 10000\]"),
     ({"obs": "0"}, r"obs=0: expected an integer in \[1, 10000\]"),
     ({"pred": "1" + "0" * 50}, r"pred=10{50}: expected an integer in \[1, 10000\]"),  # a grid of 1e50 steps before
     ({"seed": "-1"}, "seed=-1: expected an integer >= 0"),

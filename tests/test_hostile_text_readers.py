@@ -403,7 +403,7 @@ def test_any_option_value_gives_scenes_or_one_line(name, data):
 @pytest.mark.parametrize("name, edit, options, expected", [
     ("trajnetpp", lambda t: _put(t, _lines(t)[:6] + [_lines(t)[5]] + _lines(t)[6:]), [],
      r"^error: \S+a\.ndjson:7: pedestrian 3 has a second row at frame 0 \(the first is line 6\)"),
-    ("csv", lambda t: None, ["frame_step=-2"], r"^error: --data-opt frame_step=-2: expected a number > 0$"),
+    ("csv", lambda t: None, ["frame_step=-2"], r"^error: --data-opt frame_step=-2: expected a finite number > 0$"),
 ], ids=["trajnetpp repeated row", "csv frame_step"])  # each a process (~2 s); the other cases: the readers' tests
 def test_the_cli_prints_one_line_and_exits_2(name, edit, options, expected):
     _, spec, base = READERS[name]

@@ -71,7 +71,7 @@ def option_number(options: dict[str, str], key: str, default, kind=int, *, low=N
     value = options.get(key)
     if value is None:
         return default
-    what = "an integer" if kind is int else "a number"
+    what = "an integer" if kind is int else "a finite number"
     if low is not None and high is not None:
         what += f" in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
     elif low is not None:

@@ -22,7 +22,6 @@ survive the float32 cast of a scene.
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 from typing import Optional
@@ -38,22 +37,12 @@ EXACT_INT = 2 ** 53  # frame numbers and ids above this are not exact in float64
 _LINE_BREAK = re.compile(r"\r\n|\r|\n")
 
 
-def _expected(kind, minimum, above, maximum) -> str:
-    bounds = [f"{op} {v:g}" for op, v in ((">=", minimum), (">", above), ("<=", maximum)) if v is not None]
-    return ("an integer" if kind is int else "a finite number") + (" " + " and ".join(bounds) if bounds else "")
-
-
 def number(options: dict, key: str, default, kind=int, *, minimum: Optional[float] = None,
            above: Optional[float] = None, maximum: Optional[float] = None):
-    """``--data-opt key=value`` as ``kind``, refused unless finite and within the bounds."""
-    value = option_number(options, key, default, kind)
-    if options.get(key) is None:
-        return value
-    ok = (math.isfinite(value) and (minimum is None or value >= minimum) and (above is None or value > above)
-          and (maximum is None or value <= maximum))
-    if not ok:
-        raise DataError(f"--data-opt {key}={options[key]}: expected {_expected(kind, minimum, above, maximum)}")
-    return value
+    """``--data-opt key=value`` as ``kind``: ``datasets.option_number`` with these bounds (``above``
+    excludes its value, ``minimum`` and ``maximum`` include theirs)."""
+    low, low_open = (above, True) if above is not None else (minimum, False)
+    return option_number(options, key, default, kind, low=low, high=maximum, low_open=low_open)
 
 
 MAX_FPS = 1000.0
