@@ -251,7 +251,7 @@ def test_a_raw_line_separator_inside_a_json_string_is_valid(tmp_path):
 def test_a_binary_file_is_one_line(tmp_path):
     f = tmp_path / "a.ndjson"
     f.write_bytes(bytes(range(256)) * 4)
-    with pytest.raises(DataError, match=r"a.ndjson: not UTF-8 text \(byte 0x80 at offset 128\); expected Trajnet\+\+ ndjson"):
+    with pytest.raises(DataError, match=r"a.ndjson:2: byte 0x80 at column 118 is not UTF-8 text; expected Trajnet\+\+ ndjson"):
         trajnetpp.load(str(f), {})
 
 

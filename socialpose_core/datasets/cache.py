@@ -46,6 +46,7 @@ from typing import Callable, Iterable, Mapping, Optional, Union
 import numpy as np
 
 from socialpose_core.datasets import DataError, option_bool
+from socialpose_core.datasets.reader_checks import read_text
 from socialpose_core.scene import Dataset, Protocol, Scene, SceneMeta
 
 LAYOUT_VERSION = "2"  # of the cache file and its key, not of any reader
@@ -93,20 +94,12 @@ class Problems:
 
 
 def read_lines(path: Path, what: str) -> list[str]:
-    """The lines of a UTF-8 text file: a leading byte-order mark (an Excel export) is dropped, and
-    lines end at ``\n`` (``\r\n`` too) only, never at the other separators ``str.splitlines``
-    knows (U+2028 inside a JSON string, a form feed). Not UTF-8 (a binary file) or a NUL byte
-    anywhere (no text format holds one; inside a table cell it would make another agent id): one
-    DataError saying ``what`` was expected."""
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise DataError(f"{path}: cannot read ({e.strerror or e})") from None
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise DataError(f"{path}: not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); "
-                        f"expected {what}") from None
+    """The lines of a UTF-8 text file (``reader_checks.read_text``: a leading byte-order mark
+    dropped, a byte that is not UTF-8 one DataError at its line and column); lines end at ``\n``
+    (``\r\n`` too) only, never at the other separators ``str.splitlines`` knows (U+2028 inside a
+    JSON string, a form feed). A NUL byte anywhere (no text format holds one; inside a table cell it
+    would make another agent id) is one DataError saying ``what`` was expected."""
+    text = read_text(path, what)
     nul = text.find("\x00")
     if nul >= 0:
         raise DataError(f"{path}:{text.count(chr(10), 0, nul) + 1}: a NUL byte; expected {what}")
