@@ -747,19 +747,12 @@ def write_pins(folder: Path) -> list[Path]:
     with the weights and the scenes, one safetensors file per backbone."""
     from safetensors.torch import save_file
 
-    from socialpose_core.batch import collate
-    from socialpose_core.scene import Protocol, Scene, SceneMeta
+    from socialpose_core.scene import Protocol
+    from socialpose_core.testing import padded_scenes_batch
 
     folder.mkdir(parents=True, exist_ok=True)
     arrays = pin_scenes()
-    protocol = Protocol(**PIN_PROTOCOL)
-    scenes = []
-    for i in range(arrays["traj"].shape[0]):
-        k = int(arrays["valid"][i].any(-1).sum())
-        scenes.append(Scene(traj=arrays["traj"][i, :k].numpy(), valid=arrays["valid"][i, :k].numpy(),
-                            meta=SceneMeta(dataset="parity-pins", scene_id=f"pin/{i}", protocol=protocol),
-                            agent_class=arrays["agent_class"][i, :k].numpy()))
-    batch = collate(scenes, rotate=True)
+    batch = padded_scenes_batch(arrays, Protocol(**PIN_PROTOCOL), "parity-pins")
     written = []
     for backbone, config in PIN_CONFIGS.items():
         model = build_ours(backbone, config, PIN_SEED)

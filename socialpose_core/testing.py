@@ -56,6 +56,21 @@ def random_scenes(count: int, seed: int = 0, protocol: Protocol = TEST_PROTOCOL,
     return scenes
 
 
+def padded_scenes_batch(arrays: dict, protocol: Protocol, dataset: str):
+    """The rotated batch of scenes stored padded: ``traj`` [S, N, T, 2], ``valid`` [S, N, T] and
+    ``agent_class`` [S, N] tensors, each scene's agents first and its padding never valid (the parity
+    pins store their scenes so)."""
+    from socialpose_core.batch import collate
+
+    scenes = []
+    for i in range(arrays["traj"].shape[0]):
+        k = int(arrays["valid"][i].any(-1).sum())
+        scenes.append(Scene(traj=arrays["traj"][i, :k].numpy(), valid=arrays["valid"][i, :k].numpy(),
+                            meta=SceneMeta(dataset=dataset, scene_id=f"pin/{i}", protocol=protocol),
+                            agent_class=arrays["agent_class"][i, :k].numpy()))
+    return collate(scenes, rotate=True)
+
+
 def smoke_config(backbone: str, pose: str, **overrides):
     from socialpose_core.engine.config import resolve_config
     from socialpose_core.plugins import get_manager

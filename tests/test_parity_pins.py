@@ -18,11 +18,11 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file
 
-from socialpose_core.batch import collate
 from socialpose_core.engine.config import resolve_config
 from socialpose_core.engine.trainer import make_model
 from socialpose_core.plugins import get_manager
-from socialpose_core.scene import Protocol, Scene, SceneMeta
+from socialpose_core.scene import Protocol
+from socialpose_core.testing import padded_scenes_batch
 
 FIXTURES = Path(__file__).parent / "fixtures" / "parity"
 BACKBONES = ("vanilla_lstm", "social_lstm", "directional_lstm", "autobots")
@@ -40,17 +40,6 @@ def load_pin(backbone: str):
         return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
 
     return metadata, part("weight."), part("scene."), part("expected.")
-
-
-def pinned_batch(arrays: dict, protocol: dict):
-    protocol = Protocol(**protocol)
-    scenes = []
-    for i in range(arrays["traj"].shape[0]):
-        k = int(arrays["valid"][i].any(-1).sum())
-        scenes.append(Scene(traj=arrays["traj"][i, :k].numpy(), valid=arrays["valid"][i, :k].numpy(),
-                            meta=SceneMeta(dataset="parity-pins", scene_id=f"pin/{i}", protocol=protocol),
-                            agent_class=arrays["agent_class"][i, :k].numpy()))
-    return collate(scenes, rotate=True)
 
 
 def pinned_model(backbone: str, metadata: dict, weights: dict):
@@ -74,7 +63,7 @@ def test_outputs_equal_the_pinned_ones(backbone):
     metadata, weights, arrays, expected = load_pin(backbone)
     model = pinned_model(backbone, metadata, weights)
     with torch.no_grad():
-        prediction = model(pinned_batch(arrays, json.loads(metadata["protocol"])))
+        prediction = model(padded_scenes_batch(arrays, Protocol(**json.loads(metadata["protocol"])), "parity-pins"))
     assert torch.equal(prediction.pred_valid, expected.pop("pred_valid")), (
         f"{backbone}: the agents predicted differ from the pinned ones; if deliberate, regenerate with `{REGENERATE}`")
     for key, pinned in expected.items():
