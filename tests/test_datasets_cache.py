@@ -136,13 +136,19 @@ def test_a_same_size_edit_that_keeps_the_mtime_is_seen(tmp_path, monkeypatch):
     assert cache.cached_load("toy", [src], {}, lambda: other) is other
 
 
-def test_an_old_unchanged_file_is_not_read_again_but_an_edit_is_seen(tmp_path, monkeypatch):
+def _one_file_with_counted_hashes(tmp_path, monkeypatch):
+    """A file 'd.txt' in an empty cache, and the list every content hash of the cache appends to."""
     monkeypatch.setenv("SOCIALPOSE_CACHE", str(tmp_path / "c"))
     src = tmp_path / "d.txt"
     src.write_text("one")
     reads = []
     sha = cache._sha256
     monkeypatch.setattr(cache, "_sha256", lambda p: reads.append(p) or sha(p))
+    return src, reads
+
+
+def test_an_old_unchanged_file_is_not_read_again_but_an_edit_is_seen(tmp_path, monkeypatch):
+    src, reads = _one_file_with_counted_hashes(tmp_path, monkeypatch)
     now = time.time_ns()
     monkeypatch.setattr(cache.time, "time_ns", lambda: now + 10 ** 10)  # hashed as if 10 s after the last write
     key = cache.cache_key("toy", [src], {})
@@ -155,12 +161,7 @@ def test_an_old_unchanged_file_is_not_read_again_but_an_edit_is_seen(tmp_path, m
 
 
 def test_a_file_hashed_right_after_a_change_is_hashed_again(tmp_path, monkeypatch):
-    monkeypatch.setenv("SOCIALPOSE_CACHE", str(tmp_path / "c"))
-    src = tmp_path / "d.txt"
-    src.write_text("one")
-    reads = []
-    sha = cache._sha256
-    monkeypatch.setattr(cache, "_sha256", lambda p: reads.append(p) or sha(p))
+    src, reads = _one_file_with_counted_hashes(tmp_path, monkeypatch)
     key = cache.cache_key("toy", [src], {})
     assert cache.cache_key("toy", [src], {}) == key and len(reads) == 2  # racy: its ctime is within 2 s
 
