@@ -11,7 +11,8 @@ import torch
 
 from socialpose_core.batch import collate
 from socialpose_core.engine.config import ConfigError
-from socialpose_core.experiments import EXPERIMENTS, corruption, run_experiment
+from socialpose_core import pose_corruption as corruption
+from socialpose_core.experiments import EXPERIMENTS, run_experiment
 from socialpose_core.latency import Latency, measure_latency
 from socialpose_core.plugins import get_manager
 from socialpose_core.skeletons import get_skeleton

@@ -18,7 +18,7 @@ from pathlib import Path
 TRAINING_MODULES = (
     "socialpose_core.engine", "socialpose_core.batch", "socialpose_core.features", "socialpose_core.modules",
     "socialpose_core.backbone", "socialpose_core.pose_encoder", "socialpose_core.losses", "socialpose_core.metrics",
-    "socialpose_core.skeletons", "socialpose_core.experiments.corruption",
+    "socialpose_core.skeletons", "socialpose_core.pose_corruption",
 )
 
 

@@ -48,7 +48,7 @@ class TrainConfig:
     augment_rotation: bool = False  # random rotation of whole scenes during training
     checkpoint_every: int = 200  # optimiser steps between rolling checkpoints (also each epoch end)
     init_from: Optional[str] = None  # a trajectory-only checkpoint to start a pose model from (warm start)
-    pose_corruption: Optional[dict] = None  # corrupt training pose (experiments/corruption.py), e.g. noisy-pose training
+    pose_corruption: Optional[dict] = None  # corrupt training pose (pose_corruption.py), e.g. noisy-pose training
 
     def to_dict(self) -> dict:
         return attrs.asdict(self)

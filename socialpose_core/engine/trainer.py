@@ -30,7 +30,7 @@ from socialpose_core.engine import distributed
 from socialpose_core.engine.checkpoint import (BEST, Checkpoint, latest_checkpoint, rolling_paths, save_checkpoint,
                                                save_rolling)
 from socialpose_core.engine.config import ConfigError, TrainConfig
-from socialpose_core.experiments.corruption import apply_pose_corruption
+from socialpose_core import pose_corruption
 from socialpose_core.pose_encoder import PoseEncoderConfig
 
 
@@ -86,6 +86,24 @@ def joint_indices(config: TrainConfig) -> Optional[list[int]]:
         return get_skeleton(config.skeleton).indices(list(config.joints) if len(config.joints) > 1 else config.joints[0])
     except KeyError as exc:
         raise ConfigError(f"--joints: {exc.args[0]}") from None
+
+
+def config_joint_names(config: TrainConfig) -> Optional[list[str]]:
+    """The names of the joints a config's batches carry (None: all of the skeleton's)."""
+    from socialpose_core.skeletons import get_skeleton
+
+    idx = joint_indices(config)
+    if idx is None or config.skeleton is None:
+        return None
+    joints = get_skeleton(config.skeleton).joints
+    return [joints[i] for i in idx]
+
+
+def apply_pose_corruption(batch, config: TrainConfig):
+    """``config.pose_corruption`` on a training batch (noisy-pose training); unchanged without it."""
+    if not config.pose_corruption or batch.obs_pose is None:
+        return batch
+    return pose_corruption.apply(batch, config.pose_corruption, seed=config.seed, names=config_joint_names(config))
 
 
 def make_model(config: TrainConfig):

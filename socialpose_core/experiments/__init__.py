@@ -4,8 +4,8 @@ Each experiment trains the models its table needs (through the engine, at a budg
 them, and writes ``<out>/<NAME>/`` with ``report.md`` (the table in the paper's layout),
 ``results.json`` and its figures (PNG). ``docs/experiments.md`` describes each one.
 
-The registry is deliberately light: importing this package (the trainer imports
-``experiments.corruption``) imports no experiment module; ``get_runner`` imports one on use.
+The registry is deliberately light: importing this package imports no experiment module;
+``get_runner`` imports one on use.
 """
 
 from __future__ import annotations

@@ -55,7 +55,7 @@ def received_attention(model, config, scenes) -> dict:
 
 
 def _joint_names(config) -> list[str]:
-    from socialpose_core.experiments.corruption import config_joint_names
+    from socialpose_core.engine.trainer import config_joint_names
     from socialpose_core.skeletons import get_skeleton
 
     return config_joint_names(config) or list(get_skeleton(config.skeleton).joints)

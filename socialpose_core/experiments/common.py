@@ -241,13 +241,13 @@ class Context:
     def per_scene(self, trained: Trained, scenes=None, corruption=None, metrics=None, seed=None):
         import torch
 
-        from socialpose_core.engine.trainer import TrainingError, iterate_batches
-        from socialpose_core.experiments import corruption as corrupt
+        from socialpose_core import pose_corruption as corrupt
+        from socialpose_core.engine.trainer import TrainingError, config_joint_names, iterate_batches
 
         config = trained.config
         scenes = self.scenes(config)["test"] if scenes is None else scenes
         metrics = dict(self.manager.metrics) if metrics is None else metrics
-        names = corrupt.config_joint_names(config)
+        names = config_joint_names(config)
         seed = self.seed + 1000 if seed is None else seed  # test noise: not the training noise's stream
         values = {m: [] for m in metrics}
         modes = 0

@@ -1,5 +1,5 @@
 """Robustness to imperfect pose (paper §IV-H): noisy pose (Table "noisy pose") and partial 2D pose
-(Table "partial 2D pose"). The corruptions are corruption.py's; test-time corruption is seeded
+(Table "partial 2D pose"). The corruptions are pose_corruption.py (in the core); test-time corruption is seeded
 per scene with the run's seed + 1000, a different stream from the training noise."""
 
 from __future__ import annotations

@@ -171,23 +171,3 @@ def apply(batch, spec, seed: int = 0, names: Optional[Sequence[str]] = None):
         if one:
             raise ValueError(f"pose corruption {kind}: unknown options {sorted(one)}")
     return batch
-
-
-def config_joint_names(config) -> Optional[list[str]]:
-    """The names of the joints a TrainConfig's batches carry (None: all of the skeleton's)."""
-    from socialpose_core.engine.trainer import joint_indices
-    from socialpose_core.skeletons import get_skeleton
-
-    idx = joint_indices(config)
-    if idx is None or config.skeleton is None:
-        return None
-    joints = get_skeleton(config.skeleton).joints
-    return [joints[i] for i in idx]
-
-
-def apply_pose_corruption(batch, config):
-    """The trainer's one call: ``config.pose_corruption`` on a training batch (unchanged without it)."""
-    spec = getattr(config, "pose_corruption", None)
-    if not spec or batch.obs_pose is None:
-        return batch
-    return apply(batch, spec, seed=config.seed, names=config_joint_names(config))
