@@ -52,7 +52,8 @@ def test_sigkill_mid_epoch_then_resume_equals_an_uninterrupted_run(tmp_path):
     assert full.wait(timeout=180) == 0, full.stderr.read().decode()[-3000:]
     assert json.loads((tmp_path / "cut" / "metrics.json").read_text()) == json.loads((tmp_path / "full" / "metrics.json").read_text())
     a, b = (Checkpoint(rolling_paths(tmp_path / n / "baseline" / "checkpoints")[0]) for n in ("full", "cut"))
-    assert a.train_state == b.train_state
+    wall = ("seconds",)  # the wall-clock time spent differs; every other part of the position is equal
+    assert {k: v for k, v in a.train_state.items() if k not in wall} == {k: v for k, v in b.train_state.items() if k not in wall}
     for key, value in a.tensors.items():
         assert torch.equal(value, b.tensors[key]), key
     assert not list(ckdir.glob(".tmp-*"))

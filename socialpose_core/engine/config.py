@@ -49,6 +49,9 @@ class TrainConfig:
     checkpoint_every: int = 200  # optimiser steps between rolling checkpoints (also each epoch end)
     init_from: Optional[str] = None  # a trajectory-only checkpoint to start a pose model from (warm start)
     pose_corruption: Optional[dict] = None  # corrupt training pose (pose_corruption.py), e.g. noisy-pose training
+    patience: Optional[int] = None  # stop after this many validations without a better val ADE; None: never
+    val_every: Optional[int] = None  # optimiser steps between validations; None: each epoch's end (sized under patience)
+    max_seconds: Optional[float] = None  # wall-clock cap on training (resumes count on); None: none
 
     def to_dict(self) -> dict:
         return attrs.asdict(self)
@@ -187,6 +190,9 @@ _FIELDS = {
     "checkpoint_every": _integer(1),
     "init_from": _string(optional=True),
     "pose_corruption": _object(optional=True),
+    "patience": _integer(1, optional=True),
+    "val_every": _integer(1, optional=True),
+    "max_seconds": _number(0, optional=True, above=True),
 }
 
 
@@ -295,7 +301,10 @@ def resolve_config(backbone_cls, pose: str = "none", budget: str = "small", gpu:
         epochs=d.epochs, lr=d.lr, lr_step=d.lr_step, lr_gamma=d.lr_gamma, batch_size=batch_size,
         weight_decay=d.weight_decay, grad_clip=d.grad_clip,
         max_steps=b.max_steps, max_train=b.max_train, max_val=b.max_val, max_test=b.max_test,
+        patience=b.patience, max_seconds=b.max_seconds,
     )
+    if b.epochs is not None:
+        values["epochs"] = b.epochs
     if b.shrink:
         values["backbone_config"] = dict(backbone_cls.smoke_config)
         values["pose_encoder"] = dict(SMOKE_POSE_ENCODER)

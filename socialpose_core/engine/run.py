@@ -27,6 +27,15 @@ class ModelResult:
     seconds: float
     best_path: Path
     model: object = None  # the trained model, for figures (not saved)
+    stopped_by: str = ""  # what ended training: patience, steps, time or epochs
+    best_step: Optional[int] = None  # the step of the best validation, whose weights were tested
+    best_val: Optional[float] = None
+    test_seconds: float = 0.0  # of ``seconds``, the time spent scoring the test split
+
+    def training(self) -> dict:
+        """What training.json says about this model."""
+        return {"steps": self.steps, "stopped_by": self.stopped_by, "best_step": self.best_step,
+                "best_val_ade": self.best_val, "seconds": self.seconds, "test_seconds": self.test_seconds}
 
 
 @attrs.define
@@ -157,11 +166,14 @@ def compare(
         trained = train(config, scenes, folder / label, resume=resume, progress=progress(label) if progress else None)
         if not distributed.is_main():
             continue
+        tested = time.perf_counter()
         metrics = evaluate(trained.model, trained.config, scenes["test"])
         seconds = time.perf_counter() - start
-        result.models[label] = ModelResult(label, trained.config, metrics, trained.steps, seconds, trained.best_path, trained.model)
-        say(f"{label}: {trained.steps} steps in {seconds:.1f} s, test ADE {_fmt(metrics['overall'].get('ade'))} "
-            f"FDE {_fmt(metrics['overall'].get('fde'))}")
+        result.models[label] = ModelResult(label, trained.config, metrics, trained.steps, seconds, trained.best_path,
+                                           trained.model, stopped_by=trained.stopped_by, best_step=trained.best_step,
+                                           best_val=trained.best_val, test_seconds=time.perf_counter() - tested)
+        say(f"{label}: {trained.steps} steps in {seconds:.1f} s (stopped by {trained.stopped_by}), "
+            f"test ADE {_fmt(metrics['overall'].get('ade'))} FDE {_fmt(metrics['overall'].get('fde'))}")
         _write_outputs(result, scenes["test"])
     distributed.barrier()  # every rank returns once rank 0 has written the run
     return result
@@ -225,6 +237,8 @@ def _write_outputs(result: RunResult, test_scenes: list):
     if result.gain():
         metrics["gain"] = result.gain()
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
+    training = {l: m.training() for l, m in result.models.items()}
+    (folder / "training.json").write_text(json.dumps(training, indent=2, sort_keys=True))
     header, rows = table_rows(result)
     any_config = next(iter(result.models.values())).config
     lines = [
@@ -238,7 +252,9 @@ def _write_outputs(result: RunResult, test_scenes: list):
     lines += [_markdown_table(header, rows), "", "## Per trajectory type", "", _group_table(result, "by_traj_type"), "",
               "## Per agent class", "", _group_table(result, "by_agent_class"), "", "## Training", ""]
     for l, m in result.models.items():
-        lines.append(f"- {l}: {m.steps} optimiser steps, {m.seconds:.1f} s, checkpoint `{m.best_path.relative_to(folder)}`")
+        lines.append(f"- {l}: {m.steps} optimiser steps, stopped by {m.stopped_by}, {m.seconds:.1f} s "
+                     f"({m.test_seconds:.1f} s of it testing), checkpoint `{m.best_path.relative_to(folder)}` "
+                     f"(step {m.best_step}, val ADE {_fmt(m.best_val)})")
     lines += ["", "![test scenes](scenes.png)", ""]
     (folder / "report.md").write_text("\n".join(lines))
     try:

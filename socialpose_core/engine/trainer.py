@@ -27,6 +27,7 @@ from socialpose_core.batch import augment_rotation, collate
 from socialpose_core.backbone import Backbone
 from socialpose_core.engine import device as devices
 from socialpose_core.engine import distributed
+from socialpose_core.engine import stopping
 from socialpose_core.engine.checkpoint import (BEST, Checkpoint, latest_checkpoint, rolling_paths, save_checkpoint,
                                                save_rolling)
 from socialpose_core.engine.config import ConfigError, TrainConfig
@@ -212,6 +213,10 @@ class TrainResult:
     best_path: Path
     history: list
     steps: int
+    stopped_by: str = ""  # stopping.STOPPED_BY: patience, steps, time or epochs
+    seconds: float = 0.0  # wall-clock time spent training, over every resume
+    best_step: Optional[int] = None
+    best_val: Optional[float] = None
 
 
 def _generator(*seeds: int) -> torch.Generator:
@@ -249,10 +254,13 @@ def release_freed_memory():
         pass
 
 
-def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = False, progress=None) -> TrainResult:
+def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = False, progress=None,
+          clock=None) -> TrainResult:
     """Train one model on ``scenes`` (train/val splits) and keep its checkpoints in ``out_dir``.
 
-    ``progress(step, total, logs)`` is called after every step when given.
+    ``progress(step, total, logs)`` is called after every step when given. It stops at the first of
+    the step cap, the epochs, ``config.patience`` validations without a better val ADE and
+    ``config.max_seconds`` of wall-clock time measured by ``clock`` (default ``time.monotonic``).
     """
     from socialpose_core.engine.evaluate import per_scene_metrics
 
@@ -277,7 +285,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
     total = 0 if not params else per_epoch * config.epochs
     if config.max_steps is not None:
         total = min(total, config.max_steps)
-    state = {"epoch": 0, "batch": 0, "step": 0, "best_val": None, "validated_at": -1, "history": []}
+    state = stopping.new_position()
     if config.init_from:
         warm_start(model, config)
 
@@ -286,11 +294,12 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
 
         def use(ck):
             _check_resumable(ck, config)
+            stopping.check_position(ck.train_state, ck.error)
             ck.restore(model, optimizers, schedulers, config=config.to_dict())
 
         ck = latest_checkpoint(ckdir, use=use)
         if ck is not None:
-            state = ck.resume_state()
+            state = stopping.check_position(ck.resume_state(), ck.error)
         elif fresh is not None:  # every checkpoint refused: start as a new run, whatever a refusal left loaded
             _load_snapshot(fresh, model, optimizers, schedulers)
         if main:  # what a killed writer left behind
@@ -304,7 +313,12 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         distributed.broadcast_params(model, dist)
         sync = distributed.GradientSync(params, dist)
 
+    watch = stopping.Stopwatch(state["seconds"], clock)
+    val_scenes = scenes["val"] or train_scenes[: config.eval_batch_size]
+    interval = stopping.validation_interval(config, len(val_scenes))
+
     def save(kind: str):
+        state["seconds"] = watch.elapsed()
         if not main:
             return
         kwargs = dict(model=model, config=config.to_dict(), train_state=state, optimizers=optimizers, schedulers=schedulers)
@@ -316,16 +330,20 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
     def validate():
         from socialpose_core.metrics import primary_ade
 
-        val = distributed.shard(scenes["val"] or train_scenes[: config.eval_batch_size], dist)
+        val = distributed.shard(val_scenes, dist)
         ade = per_scene_metrics(model, config, val, {"ade": primary_ade})[0]["ade"] if val else torch.zeros(0)
         ok = ~torch.isnan(ade)
         total, count = distributed.all_reduce_sum([float(ade[ok].sum()), float(ok.sum())], dist)
         value = total / count if count else math.inf
         state["validated_at"] = state["step"]
         state["history"].append({"epoch": state["epoch"], "step": state["step"], "val_ade": value})
-        if state["best_val"] is None or value < state["best_val"]:
-            state["best_val"] = value
+        if stopping.record_validation(state, value, config.patience):
             save("best")
+
+    def out_of_time() -> bool:
+        if config.max_seconds is None:
+            return False
+        return distributed.on_main(lambda: watch.elapsed() >= config.max_seconds, dist)  # one decision for all ranks
 
     pending = {"loss": None, "weight": None, "bad": None, "logs": None}  # the steps since the last host read
 
@@ -349,10 +367,10 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         pending["logs"] = {"loss": loss_value}
         return pending["logs"]
 
-    while state["step"] < total:
+    while state["step"] < total and state["stopped_by"] is None:
         order = torch.randperm(len(train_scenes), generator=_generator(config.seed, state["epoch"])).tolist()
         for b in range(state["batch"], per_epoch):
-            if state["step"] >= total:
+            if state["step"] >= total or state["stopped_by"] is not None:
                 break
             chosen = order[b * config.batch_size:(b + 1) * config.batch_size]
             mine = distributed.shard(chosen, dist)
@@ -401,11 +419,17 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
                 pending["logs"] = logs
             state["step"] += 1
             state["batch"] = b + 1
-            checkpointing = state["step"] % config.checkpoint_every == 0 and state["batch"] < per_epoch
-            if state["step"] % runtime.sync_every == 0 or state["step"] >= total or checkpointing:
+            validating = interval is not None and state["step"] % interval == 0
+            if out_of_time() and state["stopped_by"] is None:
+                state["stopped_by"] = "time"
+            checkpointing = ((state["step"] % config.checkpoint_every == 0 or validating or state["stopped_by"])
+                             and state["batch"] < per_epoch)
+            if state["step"] % runtime.sync_every == 0 or state["step"] >= total or checkpointing or validating:
                 logs = read_losses()
                 if progress and main:
                     progress(state["step"], total, logs)
+            if validating:
+                validate()
             if checkpointing:
                 save("last")
         if state["batch"] >= per_epoch:
@@ -414,14 +438,22 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
             read_losses()  # no checkpoint of a run whose loss is already NaN
             for s in schedulers:
                 s.step()
-            validate()
+            if interval is None:
+                validate()
             save("last")
+    finished = state["stopped_by"] is not None  # a finished run resumed: nothing to add
+    if not finished:
+        state["stopped_by"] = stopping.cap_reached(config, per_epoch * config.epochs)
     if state["validated_at"] != state["step"] or distributed.on_main(lambda: not (ckdir / BEST).is_file(), dist):
         validate()
         save("last")
+    elif not finished:
+        save("last")  # the last checkpoint says what ended the run
     if sync is not None:
         sync.remove()
     if main:  # the other ranks keep their (equal) last weights: the run folder may be rank 0's alone
         Checkpoint(ckdir / BEST).restore(model, config=config.to_dict())
     model.eval()
-    return TrainResult(model=model, config=config, best_path=ckdir / BEST, history=state["history"], steps=state["step"])
+    return TrainResult(model=model, config=config, best_path=ckdir / BEST, history=state["history"], steps=state["step"],
+                       stopped_by=state["stopped_by"], seconds=state["seconds"], best_step=state["best_step"],
+                       best_val=state["best_val"])
