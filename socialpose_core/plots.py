@@ -1,4 +1,5 @@
-"""Figures (PNG, matplotlib Agg): qualitative test scenes with observed path, truth and predictions."""
+"""Figures (PNG, matplotlib Agg): qualitative test scenes with observed path, truth and predictions;
+a run's learning curves from its logs (engine/logs.py)."""
 
 from __future__ import annotations
 
@@ -67,3 +68,59 @@ def draw_run_scenes(result, scenes, path):
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _model_folders(run) -> dict:
+    """label -> folder holding steps.csv: a run's model folders (baseline, pose), or the folder itself."""
+    from pathlib import Path
+
+    from socialpose_core.engine.logs import STEPS, VALIDATION
+
+    run = Path(run)
+    if (run / STEPS).is_file() or (run / VALIDATION).is_file():
+        return {run.name: run}
+    return {p.name: p for p in sorted(run.iterdir()) if p.is_dir() and ((p / STEPS).is_file() or (p / VALIDATION).is_file())} \
+        if run.is_dir() else {}
+
+
+def draw_learning_curves(run, path=None):
+    """A run's learning curves to PNG: each training loss per step, val ADE per validation (the best
+    marked), one line per model. ``run``: a run folder or one model's folder; ``path`` defaults to
+    ``<run>/curves.png``. Returns the path written; a ValueError when the folder has no logs."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from socialpose_core.engine.logs import FIXED, RATES, read_steps, read_validation
+
+    folders = _model_folders(run)
+    if not folders:
+        raise ValueError(f"{run}: no training logs (steps.csv or validation.jsonl) in it or its model folders")
+    path = Path(path) if path is not None else Path(run) / "curves.png"
+    fig, (loss_ax, val_ax) = plt.subplots(1, 2, figsize=(10, 4))
+    for label, folder in folders.items():
+        colour = COLOURS.get(label)
+        rows = read_steps(folder)
+        losses = [k for k in (rows[0] if rows else {}) if k not in FIXED + RATES]
+        for i, key in enumerate(losses):
+            points = [(r["step"], r[key]) for r in rows if r[key] is not None]
+            if points:
+                loss_ax.plot(*zip(*points), color=colour, lw=1, alpha=1.0 if i == 0 else 0.6,
+                             ls="-" if i == 0 else "--", label=f"{label} {key}")
+        val = [v for v in read_validation(folder) if v.get("val_ade") is not None and np.isfinite(v["val_ade"])]
+        if val:
+            line, = val_ax.plot([v["step"] for v in val], [v["val_ade"] for v in val], marker=".", color=colour, label=label)
+            best = min(val, key=lambda v: v["val_ade"])
+            val_ax.plot([best["step"]], [best["val_ade"]], marker="*", ms=12, color=line.get_color())
+    loss_ax.set(xlabel="optimiser step", ylabel="training loss", title="training loss")
+    val_ax.set(xlabel="optimiser step", ylabel="val ADE", title="validation ADE (best: star)")
+    for ax in (loss_ax, val_ax):
+        if ax.lines:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

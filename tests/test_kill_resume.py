@@ -18,6 +18,7 @@ import torch
 
 from socialpose_core.engine.checkpoint import Checkpoint, latest_checkpoint, rolling_paths
 from socialpose_core.engine.config import resolve_config
+from socialpose_core.engine.logs import read_steps, read_validation
 from socialpose_core.engine.trainer import train
 from socialpose_core.plugins import get_manager
 from socialpose_core.testing import random_scenes
@@ -57,6 +58,11 @@ def test_sigkill_mid_epoch_then_resume_equals_an_uninterrupted_run(tmp_path):
     for key, value in a.tensors.items():
         assert torch.equal(value, b.tensors[key]), key
     assert not list(ckdir.glob(".tmp-*"))
+    logged = [[(r["step"], r["epoch"], r["loss"]) for r in read_steps(tmp_path / n / "baseline")] for n in ("full", "cut")]
+    assert logged[0] == logged[1] and [r[0] for r in logged[0]] == list(range(1, 15))  # each step once, as uninterrupted
+    validations = [[{k: v for k, v in line.items() if k not in wall} for line in read_validation(tmp_path / n / "baseline")]
+                   for n in ("full", "cut")]
+    assert validations[0] == validations[1] and validations[0]
 
 
 @pytest.fixture(scope="module")

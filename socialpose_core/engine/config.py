@@ -12,6 +12,12 @@ from socialpose_core.batch import POSE_KINDS
 from socialpose_core.engine.budgets import BUDGETS, SMOKE_POSE_ENCODER, get_budget
 
 
+# Extra training logs beside steps.csv and validation.jsonl (engine/logs.py).
+LOG_KINDS = ("tensorboard",)
+# Fields that change what a run writes, not what it trains: a resume may change them.
+NOT_TRAINING = ("log",)
+
+
 class ConfigError(ValueError):
     """A bad option; the message names it and what was expected."""
 
@@ -52,6 +58,7 @@ class TrainConfig:
     patience: Optional[int] = None  # stop after this many validations without a better val ADE; None: never
     val_every: Optional[int] = None  # optimiser steps between validations; None: each epoch's end (sized under patience)
     max_seconds: Optional[float] = None  # wall-clock cap on training (resumes count on); None: none
+    log: Optional[str] = None  # "tensorboard": TensorBoard event files too (engine/logs.py)
 
     def to_dict(self) -> dict:
         return attrs.asdict(self)
@@ -193,6 +200,7 @@ _FIELDS = {
     "patience": _integer(1, optional=True),
     "val_every": _integer(1, optional=True),
     "max_seconds": _number(0, optional=True, above=True),
+    "log": _string(LOG_KINDS, optional=True),
 }
 
 

@@ -255,11 +255,12 @@ def _write_outputs(result: RunResult, test_scenes: list):
         lines.append(f"- {l}: {m.steps} optimiser steps, stopped by {m.stopped_by}, {m.seconds:.1f} s "
                      f"({m.test_seconds:.1f} s of it testing), checkpoint `{m.best_path.relative_to(folder)}` "
                      f"(step {m.best_step}, val ADE {_fmt(m.best_val)})")
-    lines += ["", "![test scenes](scenes.png)", ""]
+    lines += ["", "![learning curves](curves.png)", "", "![test scenes](scenes.png)", ""]
     (folder / "report.md").write_text("\n".join(lines))
     try:
-        from socialpose_core.plots import draw_run_scenes
+        from socialpose_core.plots import draw_learning_curves, draw_run_scenes
 
         draw_run_scenes(result, test_scenes[:4], folder / "scenes.png")
-    except ImportError:  # matplotlib missing: the report stays without its figure
+        draw_learning_curves(folder, folder / "curves.png")
+    except ImportError:  # matplotlib missing: the report stays without its figures
         pass

@@ -30,7 +30,8 @@ from socialpose_core.engine import distributed
 from socialpose_core.engine import stopping
 from socialpose_core.engine.checkpoint import (BEST, Checkpoint, latest_checkpoint, rolling_paths, save_checkpoint,
                                                save_rolling)
-from socialpose_core.engine.config import ConfigError, TrainConfig
+from socialpose_core.engine.config import NOT_TRAINING, ConfigError, TrainConfig
+from socialpose_core.engine.logs import TrainingLog
 from socialpose_core import pose_corruption
 from socialpose_core.pose_encoder import PoseEncoderConfig
 
@@ -189,8 +190,8 @@ def _check_resumable(ck, config: TrainConfig):
     tried); a valid but different one means other options (a TrainingError).
     """
     ck.resume_state()
-    now = config.to_dict()
-    if ck.config == now:
+    now = {k: v for k, v in config.to_dict().items() if k not in NOT_TRAINING}
+    if {k: v for k, v in ck.config.items() if k not in NOT_TRAINING} == now:
         return
     ck.train_config()
     diff = ", ".join(f"{k} {ck.config.get(k)!r} vs {now.get(k)!r}" for k in sorted(set(now) | set(ck.config))
@@ -289,6 +290,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
     if config.init_from:
         warm_start(model, config)
 
+    ck = None
     if resume:
         fresh = _snapshot(model, optimizers, schedulers) if rolling_paths(ckdir) else None
 
@@ -314,6 +316,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         sync = distributed.GradientSync(params, dist)
 
     watch = stopping.Stopwatch(state["seconds"], clock)
+    log = TrainingLog(out_dir, resume_step=state["step"] if ck is not None else None, log=config.log, enabled=main)
     val_scenes = scenes["val"] or train_scenes[: config.eval_batch_size]
     interval = stopping.validation_interval(config, len(val_scenes))
 
@@ -337,7 +340,10 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         value = total / count if count else math.inf
         state["validated_at"] = state["step"]
         state["history"].append({"epoch": state["epoch"], "step": state["step"], "val_ade": value})
-        if stopping.record_validation(state, value, config.patience):
+        improved = stopping.record_validation(state, value, config.patience)
+        log.validation({**state["history"][-1], "best_val_ade": state["best_val"], "stale": state["stale"],
+                        "seconds": round(watch.elapsed(), 3)})
+        if improved:
             save("best")
 
     def out_of_time() -> bool:
@@ -419,6 +425,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
                 pending["logs"] = logs
             state["step"] += 1
             state["batch"] = b + 1
+            log.trained(len(chosen))
             validating = interval is not None and state["step"] % interval == 0
             if out_of_time() and state["stopped_by"] is None:
                 state["stopped_by"] = "time"
@@ -426,6 +433,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
                              and state["batch"] < per_epoch)
             if state["step"] % runtime.sync_every == 0 or state["step"] >= total or checkpointing or validating:
                 logs = read_losses()
+                log.step(state["step"], state["epoch"], logs, optimizers[0].param_groups[0]["lr"] if optimizers else None)
                 if progress and main:
                     progress(state["step"], total, logs)
             if validating:
@@ -449,6 +457,7 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
         save("last")
     elif not finished:
         save("last")  # the last checkpoint says what ended the run
+    log.close()
     if sync is not None:
         sync.remove()
     if main:  # the other ranks keep their (equal) last weights: the run folder may be rank 0's alone
