@@ -122,3 +122,24 @@ def test_a_run_says_in_training_json_and_its_report_what_ended_each_model(tmp_pa
     assert (training["stopped_by"], training["steps"], training["best_step"]) == ("patience", 2, 1)
     assert 0 < training["test_seconds"] < training["seconds"]
     assert "stopped by patience" in (result.folder / "report.md").read_text()
+
+
+def test_a_checkpoint_saved_before_the_stopping_fields_existed_resumes(tmp_path, scenes):
+    from socialpose_core.engine.checkpoint import save_checkpoint
+    from socialpose_core.engine.trainer import make_optimizers
+
+    old_budget = config(patience=None, val_every=None, epochs=3, max_steps=9)
+    full = train(old_budget, scenes, tmp_path / "full")
+    with pytest.raises(KeyboardInterrupt):
+        train(old_budget, scenes, tmp_path / "cut", progress=_kill_at(4))
+    path = rolling_paths(tmp_path / "cut" / "checkpoints")[0]
+    ck = Checkpoint(path)
+    _, model = ck.build_model()
+    optimizers, schedulers = make_optimizers(model, old_budget)
+    ck.restore(model, optimizers, schedulers)
+    new = ("patience", "val_every", "max_seconds", "log")
+    old_position = ("epoch", "batch", "step", "best_val", "validated_at", "history")
+    save_checkpoint(path, model, {k: v for k, v in ck.config.items() if k not in new},
+                    {k: ck.train_state[k] for k in old_position}, optimizers, schedulers)
+    resumed = train(old_budget, scenes, tmp_path / "cut", resume=True)
+    assert (resumed.steps, resumed.best_val, resumed.stopped_by) == (full.steps, full.best_val, "steps")

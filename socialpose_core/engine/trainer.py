@@ -183,6 +183,13 @@ def _load_snapshot(snapshot, model, optimizers, schedulers):
         s.load_state_dict(state)
 
 
+def _training_fields(values: dict) -> dict:
+    """The fields of a config that decide its training; one saved before a field existed has its default."""
+    defaults = {f.name: f.default for f in attrs.fields(TrainConfig)
+                if f.default is not attrs.NOTHING and not isinstance(f.default, attrs.Factory)}
+    return {k: v for k, v in {**defaults, **values}.items() if k not in NOT_TRAINING}
+
+
 def _check_resumable(ck, config: TrainConfig):
     """A checkpoint that ``--resume`` may continue: this run's configuration, its position readable.
 
@@ -190,12 +197,12 @@ def _check_resumable(ck, config: TrainConfig):
     tried); a valid but different one means other options (a TrainingError).
     """
     ck.resume_state()
-    now = {k: v for k, v in config.to_dict().items() if k not in NOT_TRAINING}
-    if {k: v for k, v in ck.config.items() if k not in NOT_TRAINING} == now:
+    now, saved = _training_fields(config.to_dict()), _training_fields(ck.config)
+    if saved == now:
         return
     ck.train_config()
-    diff = ", ".join(f"{k} {ck.config.get(k)!r} vs {now.get(k)!r}" for k in sorted(set(now) | set(ck.config))
-                     if ck.config.get(k) != now.get(k))
+    diff = ", ".join(f"{k} {saved.get(k)!r} vs {now.get(k)!r}" for k in sorted(set(now) | set(saved), key=str)
+                     if saved.get(k) != now.get(k))
     raise TrainingError(f"--resume: {ck.path} holds {describe_config(ck.config)}, a different configuration "
                         f"from this run ({diff}); start a new run or resume with the same options")
 
