@@ -22,8 +22,9 @@ OFFSET = {"Hips": (0, 90, 0), "Spine": (0, 10, 0), "Chest": (0, 20, 0), "Neck": 
           "UpperLeg_R": (-10, 0, 0), "LowerLeg_R": (0, -42, 0), "Foot_R": (0, -42, 0), "Toes_R": (0, -5, 12)}
 
 
-def write_bandai(path: Path, frames=120, speed_cm=4.0, yaw_deg=0.0):
-    """A Bandai-style clip: 6 channels per joint (positions replace offsets), order Z-X-Y, Y up, cm."""
+def write_bandai(path: Path, frames=120, speed_cm=4.0, yaw_deg=0.0, start_cm=(0.0, 0.0)):
+    """A Bandai-style clip: 6 channels per joint (positions replace offsets), order Z-X-Y, Y up, cm;
+    the hips start at BVH (X, Z) = ``start_cm``."""
     out = ["HIERARCHY", "ROOT joint_Root", "{", "  OFFSET 0 0 0",
            "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"]
     children = {}
@@ -47,7 +48,7 @@ def write_bandai(path: Path, frames=120, speed_cm=4.0, yaw_deg=0.0):
         for n in NAMES:
             ox, oy, oz = OFFSET[n]
             if n == "Hips":  # walks along BVH +Z (forward), i.e. -y on our ground plane
-                vals += [ox, oy, oz + speed_cm * k, 0, 0, yaw_deg]
+                vals += [ox + start_cm[0], oy, oz + start_cm[1] + speed_cm * k, 0, 0, yaw_deg]
             else:
                 vals += [ox, oy, oz, 0, 0, 0]
         out.append(" ".join(f"{v:g}" for v in vals))

@@ -19,11 +19,24 @@ prefixes such as ``mixamorig:`` dropped, case and ``_`` / ``.`` ignored). A skel
 mapped joint is refused with the names it has.
 
 Virtual camera for 2D keypoints (pixels): a static pinhole camera per clip, 1920x1080, focal
-1000 px, principal point (960, 540), 1.6 m above the ground, looking horizontally along +y from
-30 m before the clip's *first* position; joints less than 0.5 m in front of it are missing. The
-camera depends only on the clip's first frame: placed from the whole clip (its mean or extent),
-the perspective of an observed pose would tell where the walker is going (a leak of the future). 2D keypoints are divided by the dataset's median
-person height in pixels (pose2d_scale).
+1000 px, principal point (960, 540), no roll; joints less than 0.5 m in front of it are missing.
+Where it stands (``camera``):
+
+- ``first`` (default): 1.6 m above the ground, looking horizontally along +y from 30 m before the
+  clip's *first* position. Never placed from later frames (the mean or extent of the clip would
+  let the perspective of an observed pose tell where the walker is going), but it moves with the
+  start mark and always looks the same way: on choreographed clips (Bandai: walk, turn after a
+  set distance) the pose's size and view angle tell how far the walker is from the start and
+  which way it is heading in the capture room.
+- ``random``: drawn per clip from a generator seeded by the file's name and ``camera_seed``,
+  never from its motion: it stands at a uniform azimuth 10-20 m (horizontally) from a point
+  within 1 m of the capture volume's origin, 1.2-4 m above the ground (a robot's to a
+  surveillance camera's height), aimed at that point 1 m above the ground (pitched 0.5-17 degrees
+  down). On Bandai (walkers within 5.5 m of the origin) the walker is in front of it for the
+  whole clip.
+
+Either way the 2D keypoints are divided by the dataset's median person height in pixels
+(pose2d_scale).
 
 Protocol: 4 + 12 at 5 fps by default (30 fps resampled exactly); windows slide by ``stride``
 steps; train / val / test split BY CLIP with a fixed seed (windows of one clip overlap).
@@ -31,9 +44,10 @@ steps; train / val / test split BY CLIP with a fixed seed (windows of one clip o
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -44,7 +58,8 @@ from socialpose_core.datasets.reader_checks import (PIXEL_LIMIT, number, protoco
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 
-VERSION = "3"  # 2: the virtual camera is placed from the clip's first frame only; 3: options and values checked
+VERSION = "4"  # 2: the virtual camera is placed from the clip's first frame only; 3: options and values checked;
+# 4: camera=first|random
 FRAME_TIME_RANGE = (1e-4, 10.0)  # seconds: 10 kHz to 0.1 fps; outside it the resampling grid is absurd
 BANDAI_MAP = {
     "pelvis": "Hips", "right_hip": "UpperLeg_R", "right_knee": "LowerLeg_R", "right_ankle": "Foot_R",
@@ -74,6 +89,8 @@ GENERIC = {
 }
 Y_UP_TO_Z_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=np.float64)  # (X, Y, Z) -> (X, -Z, Y)
 CAMERA = {"width": 1920, "height": 1080, "focal": 1000.0, "cx": 960.0, "cy": 540.0, "height_m": 1.6, "margin_m": 30.0}
+RANDOM_CAMERA = {"distance_m": (10.0, 20.0), "height_m": (1.2, 4.0), "aim_radius_m": 1.0, "aim_height_m": 1.0}
+CAMERA_MODES = ("first", "random")
 
 OPTIONS = {
     "obs": "observed steps (default 4)",
@@ -87,6 +104,9 @@ OPTIONS = {
     "limit": "read only the first N >= 1 clips, sorted by name (default: all)",
     "skip_bad": "skip unreadable clips, reporting how many (default false)",
     "cache": "use the safetensors cache (default true)",
+    "camera": "first (default: 30 m before the clip's first position, looking along +y) or random (per clip, "
+              "seeded by its file name and camera_seed, independent of its motion)",
+    "camera_seed": "seed of the random cameras, an integer >= 0 (default 0; only with camera=random)",
 }
 
 
@@ -273,17 +293,72 @@ def joint_map(names: list[str], path: Path) -> list[int]:
     return out
 
 
-def project(world: np.ndarray, valid: np.ndarray):
-    """Virtual camera (see the module doc): world [F, J, 3] metres, z up -> pixels [F, J, 2], mask."""
+class Camera(NamedTuple):
+    """A pinhole camera's pose: ``position`` [3] in world metres (z up) and ``rotation`` [3, 3],
+    world to camera, whose rows are the image's right, the image's down and the optical axis."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+
+
+def look_at(position, target) -> Camera:
+    """The upright camera (no roll) at ``position`` whose optical axis passes through ``target``."""
+    position, target = np.asarray(position, np.float64), np.asarray(target, np.float64)
+    forward = target - position
+    forward = forward / np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right = right / np.linalg.norm(right)
+    return Camera(position, np.stack([right, np.cross(forward, right), forward]))
+
+
+def first_camera(world: np.ndarray) -> Camera:
+    """``camera=first``: margin_m before the first position of joint 0 of ``world`` [F, J, 3],
+    looking horizontally along +y."""
+    x, y = world[0, 0, :2] if len(world) else np.zeros(2)
+    h = CAMERA["height_m"]
+    return look_at([x, y - CAMERA["margin_m"], h], [x, y, h])
+
+
+def random_camera(name: str, seed: int) -> Camera:
+    """``camera=random``: the clip ``name``'s camera under ``seed`` (RANDOM_CAMERA's ranges); a
+    function of these two only, so neither the clip's motion nor the other clips move it."""
+    digest = hashlib.sha256(f"bvh-camera|{seed}|{name}".encode()).digest()
+    rng = np.random.default_rng(int.from_bytes(digest[:8], "little"))
+    r = RANDOM_CAMERA
+    radius, angle = r["aim_radius_m"] * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+    aim = radius * np.array([np.cos(angle), np.sin(angle)])
+    azimuth, distance, height = rng.uniform(0, 2 * np.pi), rng.uniform(*r["distance_m"]), rng.uniform(*r["height_m"])
+    position = np.append(aim + distance * np.array([np.cos(azimuth), np.sin(azimuth)]), height)
+    return look_at(position, np.append(aim, r["aim_height_m"]))
+
+
+def camera_option(options: dict) -> tuple[str, int]:
+    """(mode, seed) of the ``camera`` and ``camera_seed`` options, each refused in one line."""
+    mode = options.get("camera", "first")
+    if mode not in CAMERA_MODES:
+        raise DataError(f"--data-opt camera={mode}: expected {' or '.join(CAMERA_MODES)}")
+    seed = number(options, "camera_seed", 0, int, minimum=0)
+    if "camera_seed" in options and mode != "random":
+        raise DataError(f"--data-opt camera_seed={options['camera_seed']}: only with camera=random "
+                        f"(camera={mode} is not drawn)")
+    return mode, seed
+
+
+def clip_camera(path: Path, world: np.ndarray, options: dict) -> Camera:
+    """The camera of the clip at ``path`` whose mapped joints are ``world`` [F, J, 3]."""
+    mode, seed = camera_option(options)
+    return first_camera(world) if mode == "first" else random_camera(Path(path).name, seed)
+
+
+def project(world: np.ndarray, valid: np.ndarray, camera: Camera):
+    """world [F, J, 3] metres, z up -> pixels [F, J, 2] through ``camera`` (see the module doc), mask."""
     c = CAMERA
-    start = world[0, 0, :2] if len(world) else np.zeros(2)
-    cam = np.array([start[0], start[1] - c["margin_m"], c["height_m"]])
-    rel = world - cam
-    depth = rel[..., 1]
+    rel = (world - camera.position) @ camera.rotation.T
+    depth = rel[..., 2]
     ok = valid & (depth > 0.5)
     with np.errstate(divide="ignore", invalid="ignore"):
         u = c["focal"] * rel[..., 0] / depth + c["cx"]
-        v = -c["focal"] * rel[..., 2] / depth + c["cy"]
+        v = c["focal"] * rel[..., 1] / depth + c["cy"]
     px = np.stack([u, v], -1)
     return np.where(ok[..., None], px, np.nan).astype(np.float32), ok
 
@@ -305,7 +380,7 @@ def clip_tracks(path: Path, options: dict) -> Tracks:
     f = joints.shape[0]
     traj = world[:, root, :2]
     valid = np.ones((1, f), bool)
-    px, ok = project(joints, np.ones(joints.shape[:2], bool))
+    px, ok = project(joints, np.ones(joints.shape[:2], bool), clip_camera(path, joints, options))
     fits = within(world).all((1, 2)) & (within(px, PIXEL_LIMIT).all(-1) | ~ok).all(-1)
     if not fits.all():
         r = int(np.flatnonzero(~fits)[0])
@@ -346,6 +421,7 @@ def load(path, options: dict) -> Dataset:
         seed = number(options, "seed", 0, int, minimum=0)
         per_clip = []
         number(options, "scale", 0.01, float, above=0)  # refused here, not as a bad clip
+        camera, camera_seed = camera_option(options)
         for f in files:
             try:
                 tracks = clip_tracks(f, options)
@@ -369,8 +445,10 @@ def load(path, options: dict) -> Dataset:
         iv, it, itr = split_indices(len(per_clip), (shares[1], shares[2]), seed)
         pick = lambda idx: [s for i in idx for s in per_clip[i]]  # noqa: E731
         warning = problems.report("bvh")
+        seeded = f" camera_seed={camera_seed}" if camera == "random" else ""
+        about = f"BVH clips from {path} ({len(per_clip)} clips, split by clip, camera={camera}{seeded})"
         return Dataset(name="bvh", protocol=proto, train=pick(itr), val=pick(iv), test=pick(it),
-                       description=with_warning(f"BVH clips from {path} ({len(per_clip)} clips, split by clip)", warning))
+                       description=with_warning(about, warning))
 
     return cached_load("bvh", files, options, loader, version=VERSION)
 
