@@ -153,3 +153,22 @@ def test_camera_options_refused_in_one_line(tmp_path, options, expected):
     with pytest.raises(DataError) as exc:
         bvh.load(str(folder), dict(options, skip_bad="true"))  # an option error, never a skipped clip
     assert str(exc.value).startswith(expected) and "\n" not in str(exc.value)
+
+
+def test_a_clip_that_breaks_the_data_model_is_named_and_skippable(tmp_path, monkeypatch):
+    from socialpose_core.scene import SceneError
+
+    folder = _clips(tmp_path / "clips", ["c0", "c1", "c2"])
+    real = bvh.tracks_to_scenes
+
+    def breaks_on_c1(tracks, *args, **kw):
+        if tracks.name == "c1":
+            raise SceneError("scene c1/0/c1: traj has a coordinate beyond 1e+06 at a valid step")
+        return real(tracks, *args, **kw)
+
+    monkeypatch.setattr(bvh, "tracks_to_scenes", breaks_on_c1)
+    with pytest.raises(DataError, match=r"c1\.bvh: scene c1/0/c1: traj has a coordinate beyond"):
+        bvh.load(str(folder), {"cache": "false"})
+    d = bvh.load(str(folder), {"cache": "false", "skip_bad": "true"})
+    assert {s.meta.scene_id.split("/")[0] for s in d.train + d.val + d.test} == {"c0", "c2"}
+    assert "1 x clip breaks the data model" in d.description

@@ -56,7 +56,7 @@ from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_optio
 from socialpose_core.datasets.reader_checks import (PIXEL_LIMIT, number, protocol, read_text, split_where,
                                                     text_lines, within)
 from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
-from socialpose_core.scene import Dataset, Protocol
+from socialpose_core.scene import Dataset, Protocol, SceneError
 
 VERSION = "4"  # 2: the virtual camera is placed from the clip's first frame only; 3: options and values checked;
 # 4: camera=first|random
@@ -424,11 +424,14 @@ def load(path, options: dict) -> Dataset:
         camera, camera_seed = camera_option(options)
         for f in files:
             try:
-                tracks = clip_tracks(f, options)
+                scenes = tracks_to_scenes(clip_tracks(f, options), proto, "bvh", stride=stride)
             except DataError as e:
                 problems.bad(*split_where(str(e), f), "unreadable BVH clip")
                 continue
-            per_clip.append(tracks_to_scenes(tracks, proto, "bvh", stride=stride))
+            except SceneError as e:  # the data model's own check names no file: name it here
+                problems.bad(str(f), str(e), "clip breaks the data model")
+                continue
+            per_clip.append(scenes)
         if not any(per_clip):
             raise DataError(f"{path}: no clip long enough for {proto.describe()} "
                             f"({proto.seq_len / proto.fps:g} s)")
