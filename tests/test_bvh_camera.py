@@ -172,3 +172,18 @@ def test_a_clip_that_breaks_the_data_model_is_named_and_skippable(tmp_path, monk
     d = bvh.load(str(folder), {"cache": "false", "skip_bad": "true"})
     assert {s.meta.scene_id.split("/")[0] for s in d.train + d.val + d.test} == {"c0", "c2"}
     assert "1 x clip breaks the data model" in d.description
+
+
+def test_joints_behind_the_camera_are_reported(tmp_path):
+    # a walk 30 m from the file's origin: some random cameras (10-20 m from it) have it behind them
+    far = write_bandai(tmp_path / "far" / "w.bvh", frames=120, start_cm=(3000.0, 0.0))
+    j = _joints(far)
+    seen = set()
+    for seed in range(10):
+        cam = bvh.random_camera("w.bvh", seed)
+        expected = bool(((j - cam.position) @ cam.rotation.T)[..., 2].min() <= 0.5)
+        d = bvh.load(str(far), {"camera": "random", "camera_seed": str(seed), "cache": "false"})
+        assert ("1 of 1 clips (first: w.bvh) have joints behind their camera" in d.description) == expected
+        seen.add(expected)
+    assert seen == {True, False}
+    assert "have joints behind" not in bvh.load(str(far), {"camera": "first", "cache": "false"}).description

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import hashlib
 import re
+import sys
 from pathlib import Path
 from typing import NamedTuple, Optional
 
@@ -422,32 +423,46 @@ def load(path, options: dict) -> Dataset:
         per_clip = []
         number(options, "scale", 0.01, float, above=0)  # refused here, not as a bad clip
         camera, camera_seed = camera_option(options)
+        behind = []  # clips with a joint less than 0.5 m in front of their camera (missing in 2D)
         for f in files:
             try:
-                scenes = tracks_to_scenes(clip_tracks(f, options), proto, "bvh", stride=stride)
+                tracks = clip_tracks(f, options)
+                scenes = tracks_to_scenes(tracks, proto, "bvh", stride=stride)
             except DataError as e:
                 problems.bad(*split_where(str(e), f), "unreadable BVH clip")
                 continue
             except SceneError as e:  # the data model's own check names no file: name it here
                 problems.bad(str(f), str(e), "clip breaks the data model")
                 continue
+            if not tracks.joint_valid2d.all():
+                behind.append(f.name)
             per_clip.append(scenes)
         if not any(per_clip):
             raise DataError(f"{path}: no clip long enough for {proto.describe()} "
                             f"({proto.seq_len / proto.fps:g} s)")
         # the dataset's median person height in pixels
-        heights = []
+        heights = [np.zeros(0)]
         for scenes in per_clip:
             for s in scenes[:: max(1, len(scenes) // 4)]:
-                v = np.where(s.joint_valid2d[0], s.pose2d[0][..., 1], np.nan)
+                seen = s.joint_valid2d[0].any(-1)  # frames with a joint in front of the camera
+                v = np.where(s.joint_valid2d[0], s.pose2d[0][..., 1], np.nan)[seen]
                 heights.append(np.nanmax(v, -1) - np.nanmin(v, -1))
-        scale = float(np.nanmedian(np.concatenate(heights))) if heights else 1.0
+        heights = np.concatenate(heights)
+        heights = heights[heights > 0]
+        scale = float(np.median(heights)) if heights.size else 1.0  # 1: no joint was ever seen
         for scenes in per_clip:
             for s in scenes:
                 object.__setattr__(s, "meta", _with_scale(s.meta, scale))
         iv, it, itr = split_indices(len(per_clip), (shares[1], shares[2]), seed)
         pick = lambda idx: [s for i in idx for s in per_clip[i]]  # noqa: E731
         warning = problems.report("bvh")
+        if behind:
+            hidden = f"{len(behind)} of {len(per_clip)} clips (first: {behind[0]}) have joints behind their camera, " \
+                     "missing in 2D"
+            if camera == "random":
+                hidden += "; a random camera stands 10-20 m from the file's origin"
+            print(f"socialpose: bvh: {hidden}", file=sys.stderr)
+            warning = "; ".join(w for w in (warning, hidden) if w)
         seeded = f" camera_seed={camera_seed}" if camera == "random" else ""
         about = f"BVH clips from {path} ({len(per_clip)} clips, split by clip, camera={camera}{seeded})"
         return Dataset(name="bvh", protocol=proto, train=pick(itr), val=pick(iv), test=pick(it),
