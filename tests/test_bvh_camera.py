@@ -68,7 +68,7 @@ def test_random_camera_does_not_depend_on_the_path(tmp_path):
     fh, fm = bvh.clip_camera(here, jh, {"camera": "first"}), bvh.clip_camera(moved, jm, {"camera": "first"})
     np.testing.assert_allclose(fm.position - fh.position, np.append(jm[0, 0, :2] - jh[0, 0, :2], 0), atol=1e-9)
     # ...so the 2D pose sees the walker move, where camera=first moves with the start mark
-    t = {"split": "1,0,0", "cache": "false"}
+    t = {"split": "1,0,0", "cache": "false", "camera": "first"}
     same = bvh.load(str(here), t).train[0].pose2d, bvh.load(str(write_bandai(tmp_path / "z" / "c.bvh", frames=120,
                                                                          start_cm=(300.0, -200.0))), t).train[0].pose2d
     np.testing.assert_allclose(*same, atol=1e-3)
@@ -138,6 +138,9 @@ def test_the_cache_keeps_the_cameras_apart(tmp_path):
     assert all(np.array_equal(random[k], again[k]) for k in random)
     other_seed = _pose2d(bvh.load(str(folder), {"camera": "random", "camera_seed": "7"}))
     assert all(not np.allclose(other_seed[k], random[k]) for k in random)
+    default = bvh.load(str(folder), {})  # the default is the random camera, seed 0
+    assert "camera=random camera_seed=0" in default.description
+    assert all(np.array_equal(random[k], p) for k, p in _pose2d(default).items())
 
 
 @pytest.mark.parametrize("options, expected", [
