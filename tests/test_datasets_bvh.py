@@ -139,7 +139,8 @@ def test_real_bandai_2_turns():
     ("scale", "-0.01", "scale=-0.01: expected a finite number > 0"),
     ("fps", "inf", "fps=inf: expected a finite number in \\(0, 1000\\]"),  # was: ZeroDivisionError
     ("fps", "0", r"fps=0: expected a finite number in \(0, 1000\]"),
-    ("obs", "0", "obs=0: expected an integer >= 1"),
+    ("obs", "0", r"obs=0: expected an integer in \[1, 10000\]"),
+    ("obs", "20000", r"obs=20000: expected an integer in \[1, 10000\]"),  # was: a protocol error naming no option
     ("stride", "0", "stride=0: expected an integer >= 1"),
     ("seed", "-1", "seed=-1: expected an integer >= 0"),
     ("split", "inf,1,1", "split=inf,1,1: expected three shares"),

@@ -29,7 +29,7 @@ from typing import Optional
 import numpy as np
 
 from socialpose_core.datasets import DataError, option_number
-from socialpose_core.scene import Protocol
+from socialpose_core.scene import MAX_STEPS, Protocol
 
 COORD_LIMIT = 1e5  # metres
 PIXEL_LIMIT = 4e5  # pixels
@@ -49,9 +49,9 @@ MAX_FPS = 1000.0
 
 
 def protocol(options: dict, default: Protocol) -> Protocol:
-    """The protocol of the ``obs``, ``pred`` and ``fps`` options (each >= 1 step, 0 < fps <= 1000)."""
-    return Protocol(number(options, "obs", default.obs_len, int, minimum=1),
-                    number(options, "pred", default.pred_len, int, minimum=1),
+    """The protocol of the ``obs``, ``pred`` and ``fps`` options (1..MAX_STEPS steps each, 0 < fps <= 1000)."""
+    return Protocol(number(options, "obs", default.obs_len, int, minimum=1, maximum=MAX_STEPS),
+                    number(options, "pred", default.pred_len, int, minimum=1, maximum=MAX_STEPS),
                     number(options, "fps", default.fps, float, above=0, maximum=MAX_FPS), default.units)
 
 
