@@ -36,7 +36,6 @@ EXPORT_FORMAT = "socialpose-export-1"
 METADATA_KEY = "socialpose"  # ONNX metadata key; TorchScript: the extra file METADATA_FILE
 METADATA_FILE = "socialpose.json"
 ONNX_OPSET = 18
-DYNAMO = os.environ.get("SP_DYNAMO") == "1"
 DEFAULT_AGENTS = 8
 TRACE_BATCH = 2  # scenes in the example the model is traced on (the batch stays dynamic)
 
@@ -149,8 +148,11 @@ class ExportModule(nn.Module):
         names = [s["name"] for s in input_spec(self.config, self.num_agents, self.stochastic)]
         x = dict(zip(names, inputs))
         obs_traj, obs_valid, agent_valid = x["obs_traj"], x["obs_valid"], x["agent_valid"]
-        obs_valid = obs_valid & agent_valid[..., None]
+        # as make_scene: a NaN position or joint is an unobserved one
+        obs_valid = obs_valid & agent_valid[..., None] & torch.isfinite(obs_traj).all(-1)
         pose, mask = x.get("obs_pose"), x.get("pose_mask")
+        if mask is not None:
+            mask = mask & torch.isfinite(pose).all(-1)
         if pose is not None and self.config.pose == "2d":
             pose = pose / x["pose2d_scale"][:, None, None, None, None]
         if pose is not None and self.joints.numel():
@@ -220,21 +222,39 @@ class ExportModule(nn.Module):
     def _forward_model(self, batch):
         """``model(batch)`` with the neighbour selection at a fixed width (``neighbours.select``
         sizes it from the data, which a trace would freeze)."""
-        from socialpose_core.neighbours import Selection, kept_agents
+        from socialpose_core.neighbours import Selection
 
-        model = self.model
-        if not hasattr(model, "forward_selected"):
-            return model(batch)
-        keep = kept_agents(batch, self.rule, training=False)
-        n = batch.N
-        width = n if keep is None else (n if self.rule.within_m_at_prediction or self.rule.nearest is None
-                                        else min(n, self.rule.nearest))
-        if keep is None or width == n and self.rule.nearest is not None and not self.rule.within_m_at_prediction:
-            return model.forward_selected(batch)  # the rule can drop nobody from this many agents
-        order = (~keep).to(torch.uint8).argsort(dim=1, stable=True)[:, :width]
+        model, rule, n = self.model, self.rule, batch.N
+        within = rule.within_m is not None and rule.within_m_at_prediction
+        if not hasattr(model, "forward_selected") or rule.keeps_all(training=False) or (not within and rule.nearest >= n):
+            return model(batch)  # the rule can drop nobody from this many agents
+        keep = kept_agents(batch, rule)
+        width = n if within else min(n, rule.nearest)
+        # the kept agents first, in their order: a stable argsort of ~keep, without a sort
+        k = keep.long()
+        position = torch.where(keep, k.cumsum(1) - 1, k.sum(1, keepdim=True) + (1 - k).cumsum(1) - 1)
+        order = torch.zeros_like(position).scatter(1, position, torch.arange(n, device=k.device).expand_as(position))
+        order = order[:, :width]
         slot_valid = keep.gather(1, order)
         selection = Selection(batch.gather_agents(order, slot_valid), order, slot_valid, n)
         return selection.scatter(model.forward_selected(selection.batch))
+
+
+def kept_agents(batch, rule) -> torch.Tensor:
+    """``neighbours.kept_agents`` at prediction, its ``nearest`` ranking by pairwise comparison
+    instead of a stable sort (which the ONNX exporter lacks); the export check compares the two."""
+    from socialpose_core import neighbours
+
+    keep = neighbours.kept_agents(batch, attrs.evolve(rule, nearest=None), training=False)
+    keep = batch.agent_valid if keep is None else keep
+    if rule.nearest is not None:
+        closest = neighbours.closest_approach(batch, training=False)
+        key = torch.where(keep, closest.clamp_max(torch.finfo(closest.dtype).max), torch.full_like(closest, math.inf))
+        key = torch.cat([torch.full_like(key[:, :1], -1.0), key[:, 1:]], dim=1)  # the primary first
+        index = torch.arange(batch.N, device=key.device)
+        before = (key[:, None, :] < key[:, :, None]) | ((key[:, None, :] == key[:, :, None]) & (index[None, :] < index[:, None]))
+        keep = keep & (before.sum(-1) < rule.nearest)  # rank: the agents before it, ties by agent order
+    return torch.cat([batch.agent_valid[:, :1], keep[:, 1:]], dim=1)
 
 
 @contextlib.contextmanager
@@ -247,6 +267,10 @@ def traceable():
     if autobots is not None and hasattr(autobots, "FAST"):
         saved.append((autobots, "FAST", autobots.FAST))
         autobots.FAST = False  # the fast path drops masks where every key is allowed (a data test)
+    grid = sys.modules.get("socialpose_plugin_lstm.grid_pooling")
+    if grid is not None and hasattr(grid, "GridPooling"):
+        saved.append((grid.GridPooling, "sparse", grid.GridPooling.sparse))
+        grid.GridPooling.sparse = False  # the dense grid: no pair list sized by the data
     try:
         yield
     finally:
@@ -397,10 +421,11 @@ def export_checkpoint(checkpoint, format: str, out, num_agents: int = DEFAULT_AG
         raise ExportError(f"{predictor.path}: backbone {config.backbone} does not export to {format}: {refusal}")
     if format == "onnx":
         _require("onnx"), _require("onnxruntime")
-    check = list(scenes) if scenes is not None else synthetic_scenes(predictor, check_scenes, num_agents)
-    check = [s for s in check if s.num_agents <= num_agents]
+    pool = list(scenes) if scenes is not None else synthetic_scenes(predictor, check_scenes, num_agents)
+    check = [s for s in pool if s.num_agents <= num_agents][:check_scenes]
     if not check:
-        raise ExportError(f"no test scene has at most {num_agents} agents; raise --agents")
+        raise ExportError(f"none of the {len(pool)} test scenes has at most {num_agents} agents; raise --agents")
+    expected = predictor.predict_many(check)  # also checks the scenes' protocol, pose and skeleton
     module, metadata = build_export(predictor, num_agents)
     metadata["checkpoint"] = {"path": str(predictor.path), "sha256": _checkpoint_sha(predictor.path)}
     out = Path(out)
@@ -408,14 +433,14 @@ def export_checkpoint(checkpoint, format: str, out, num_agents: int = DEFAULT_AG
     _write(module, example, metadata, format, out)
     try:
         exported = load_exported(out)
-        diff = compare_with_predictor(exported, predictor, check)
+        diff = compare_with_predictor(exported, check, expected)
     except Exception:
         out.unlink(missing_ok=True)
         raise
     if not diff <= atol:
         out.unlink(missing_ok=True)
         raise ExportError(f"{config.backbone} exported to {format} differs from the Predictor by {diff:.3g} "
-                          f"(tolerance {atol:g}); nothing written")
+                          f"(tolerance {atol:g}) on its {len(check)} test scenes; nothing written")
     return ExportReport(path=out, format=format, backbone=config.backbone, pose=config.pose, num_agents=num_agents,
                         modes=metadata["modes"], scenes_checked=len(check), max_abs_diff=float(diff), atol=atol,
                         runtime=exported.runtime)
@@ -432,7 +457,7 @@ def build_export(predictor, num_agents: int) -> tuple[ExportModule, dict]:
     # recurrent backbones reach their shared pooling through plain references, which the tracer
     # records as constants; a constant may not require grad
     module.requires_grad_(False).eval()  # eval throughout: the ONNX exporter restores the mode it found
-    modes = predictor._modes()
+    modes = predictor.num_modes
     p = predictor.protocol
     metadata = {
         "format": EXPORT_FORMAT,
@@ -460,7 +485,10 @@ def _write(module: ExportModule, example: list, metadata: dict, format: str, out
     text = json.dumps(metadata, sort_keys=True)
     try:
         with traceable(), torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore", torch.jit.TracerWarning)  # the export is checked by running it
+            # the tracer's and exporter's warnings (frozen Python values, the exporter's deprecation)
+            # say what the check after writing verifies
+            for category in (torch.jit.TracerWarning, DeprecationWarning, UserWarning):
+                warnings.simplefilter("ignore", category)
             if format == "torchscript":
                 traced = torch.jit.trace(module, tuple(example), check_trace=False, strict=False)
                 torch.jit.save(traced, tmp, _extra_files={METADATA_FILE: text})
@@ -481,26 +509,83 @@ def _write_onnx(module, example, metadata, tmp: str, text: str):
     onnx = _require("onnx")
     names = [s["name"] for s in metadata["inputs"]]
     outputs = [s["name"] for s in metadata["outputs"]]
-    if DYNAMO:
-        batch = torch.export.Dim("B", min=1, max=4096)
-        program = torch.onnx.export(module, tuple(example), None, input_names=names, output_names=outputs,
-                                    dynamic_shapes=(tuple({0: batch} for _ in names),), opset_version=ONNX_OPSET,
-                                    dynamo=True, verbose=False)
-        program.save(tmp)
-    else:
-        dynamic = {name: {0: "B"} for name in names + outputs}
+    dynamic = {name: {0: "B"} for name in names + outputs}
+    # the TorchScript-based exporter: it keeps the dynamic batch of a traced graph; the
+    # torch.export-based one (dynamo=True) refuses several backbones (docs/export.md)
+    with _onnx_symbolics():
         torch.onnx.export(module, tuple(example), tmp, input_names=names, output_names=outputs, dynamic_axes=dynamic,
                           opset_version=ONNX_OPSET, dynamo=False)
-    model = onnx.load(tmp)
+    model = _bool_eyelike_as_float(onnx.load(tmp))
     entry = model.metadata_props.add()
     entry.key, entry.value = METADATA_KEY, text
     onnx.save(model, tmp)
 
 
-def compare_with_predictor(exported: ExportedModel, predictor, scenes: Sequence) -> float:
-    """The largest |exported - Predictor| over the scenes' trajectories and probabilities (inf
-    where they disagree on which agents are predicted)."""
-    expected = predictor.predict_many(scenes)
+@contextlib.contextmanager
+def _onnx_symbolics():
+    """ONNX for two operators the exporter lacks: ``cummax`` (EqMotion's last-observed step) and
+    integer ``xor`` (the counter-based noise of ``modules.scene_normal``)."""
+    from torch.onnx import register_custom_op_symbolic, unregister_custom_op_symbolic
+
+    def cummax(g, x, dim):
+        # x [..., T] along the last axis: the max over j <= i of a [..., T, T] view masked by a lower triangle
+        axis = torch.onnx.symbolic_helper._get_const(dim, "i", "dim")
+        rank = torch.onnx.symbolic_helper._get_tensor_rank(x)
+        if rank is None or axis not in (-1, rank - 1):
+            raise ExportError("cummax over another axis than the last has no ONNX form here")
+        length = g.op("Slice", g.op("Shape", x), g.op("Constant", value_t=torch.tensor([-1])),
+                      g.op("Constant", value_t=torch.tensor([2**62])))
+        square = g.op("Concat", length, length, axis_i=0)
+        ones = g.op("ConstantOfShape", square, value_t=torch.tensor([1], dtype=torch.int64))
+        lower = g.op("Cast", g.op("Trilu", ones, upper_i=0), to_i=9)  # bool [T, T]: j <= i
+        rows = g.op("Unsqueeze", x, g.op("Constant", value_t=torch.tensor([-2])))  # [..., 1, T]
+        low = g.op("Constant", value_t=torch.tensor(torch.iinfo(torch.int64).min))
+        masked = g.op("Where", lower, rows, g.op("CastLike", low, x))
+        values = g.op("ReduceMax", masked, g.op("Constant", value_t=torch.tensor([-1])), keepdims_i=0)
+        indices = g.op("ArgMax", masked, axis_i=-1, keepdims_i=0, select_last_index_i=1)
+        return values, indices
+
+    def xor(g, a, b):
+        return g.op("BitwiseXor", a, b)
+
+    ops = {"aten::cummax": cummax, "aten::__xor_": xor, "aten::__xor__": xor, "aten::bitwise_xor": xor}
+    for name, fn in ops.items():
+        register_custom_op_symbolic(name, fn, ONNX_OPSET)
+    try:
+        yield
+    finally:
+        for name in ops:
+            unregister_custom_op_symbolic(name, ONNX_OPSET)
+
+
+def _bool_eyelike_as_float(model):
+    """onnxruntime has no boolean EyeLike kernel (``torch.eye(n, dtype=torch.bool)``, e.g. AutoBots'
+    social attention): each becomes an EyeLike of its input cast to float, cast back to bool."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    inferred = onnx.shape_inference.infer_shapes(model).graph
+    types = {v.name: v.type.tensor_type.elem_type for v in [*inferred.value_info, *inferred.input, *inferred.output]}
+    graph = model.graph
+    for i in reversed(range(len(graph.node))):
+        node = graph.node[i]
+        if node.op_type != "EyeLike" or types.get(node.output[0]) != TensorProto.BOOL:
+            continue
+        source, out = node.input[0], node.output[0]
+        del node.attribute[:]
+        node.input[0], node.output[0] = f"{source}__{node.name}__float", f"{out}__float"
+        node.attribute.append(helper.make_attribute("dtype", TensorProto.FLOAT))
+        graph.node.insert(i + 1, helper.make_node("Cast", [node.output[0]], [out], to=TensorProto.BOOL,
+                                                  name=f"{node.name}__to_bool"))
+        graph.node.insert(i, helper.make_node("Cast", [source], [node.input[0]], to=TensorProto.FLOAT,
+                                              name=f"{node.name}__to_float"))
+    return model
+
+
+def compare_with_predictor(exported: ExportedModel, scenes: Sequence, expected: Sequence) -> float:
+    """The largest |exported - Predictor| over the scenes' trajectories and probabilities, given
+    the Predictor's ``expected`` predictions of ``scenes`` (inf where the two disagree on which
+    agents are predicted)."""
     worst = 0.0
     for start in range(0, len(scenes), 7):  # several batch sizes: the batch dimension is dynamic
         chunk = scenes[start:start + 7]

@@ -198,6 +198,11 @@ class Predictor:
         return self.protocol.pred_len / self.protocol.fps
 
     @property
+    def num_modes(self) -> int:
+        """K, the modes the model predicts for each agent (found by running it once on a probe scene)."""
+        return self._modes()
+
+    @property
     def history_s(self) -> float:
         """Seconds spanned by the observed window (first to last observed step)."""
         return (self.protocol.obs_len - 1) / self.protocol.fps

@@ -76,6 +76,18 @@ def test_autobots_keeps_its_nearest_agents_in_the_file(checkpoints, exported):
     assert_agrees(model, Predictor.from_checkpoint(checkpoints["autobots"]), [crowd])
 
 
+def test_unobserved_steps_and_joints_may_be_nan(exported):
+    model = load_exported(exported["autobots"].path)
+    meta = model.metadata
+    inputs = scene_inputs(random_scenes(4, seed=8, max_agents=AGENTS), meta)
+    expected = model.run(inputs)
+    obs_traj, obs_valid, _, _, obs_pose, pose_mask = inputs
+    assert not obs_valid.all() and not pose_mask.all()
+    obs_traj[~obs_valid], obs_pose[~pose_mask] = np.nan, np.nan
+    for got, want in zip(model.run(inputs), expected):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_the_metadata_round_trips(checkpoints, exported):
     path = exported["autobots"].path
     meta = read_metadata(path)
@@ -208,12 +220,13 @@ needs_onnx = pytest.mark.skipif(not (importlib.util.find_spec("onnx") and import
 
 
 @needs_onnx
-def test_the_onnx_file_agrees_with_the_predictor(checkpoints, tmp_path):
-    report = export_checkpoint(checkpoints["vanilla_lstm"], "onnx", tmp_path / "m.onnx", num_agents=AGENTS)
+@pytest.mark.parametrize("backbone", ["vanilla_lstm", "autobots"])
+def test_the_onnx_file_agrees_with_the_predictor(backbone, checkpoints, tmp_path):
+    report = export_checkpoint(checkpoints[backbone], "onnx", tmp_path / "m.onnx", num_agents=AGENTS)
     assert report.runtime.startswith("onnxruntime") and report.max_abs_diff <= TOL
     model = load_exported(report.path)
-    assert read_metadata(report.path)["config"]["backbone"] == "vanilla_lstm"
-    predictor = Predictor.from_checkpoint(checkpoints["vanilla_lstm"])
+    assert read_metadata(report.path)["config"]["backbone"] == backbone
+    predictor = Predictor.from_checkpoint(checkpoints[backbone])
     scenes = random_scenes(5, seed=22, max_agents=AGENTS)
     assert_agrees(model, predictor, scenes)
     assert_agrees(model, predictor, scenes[:1])
