@@ -327,30 +327,37 @@ class ExportedModel:
 
 
 def read_metadata(path) -> dict:
-    """The JSON an exported file carries (either format), checked for the fields a caller reads."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such exported model")
+    """The JSON an exported file carries (either format), checked for the fields a caller reads;
+    nothing of the model is loaded."""
+    path = _existing(path)
     if _is_zip(path):
-        extra = {METADATA_FILE: ""}
-        torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
-        text = extra[METADATA_FILE]
+        import zipfile
+
+        try:
+            with zipfile.ZipFile(path) as archive:
+                names = [n for n in archive.namelist() if n.endswith(f"/extra/{METADATA_FILE}")]
+                text = archive.read(names[0]).decode("utf-8") if names else ""
+        except (zipfile.BadZipFile, UnicodeDecodeError) as exc:
+            raise ExportError(f"{path}: not a readable TorchScript archive ({exc})") from None
     else:
         onnx = _require("onnx")
-        props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+        try:
+            props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
+        except Exception as exc:  # protobuf's DecodeError and its relatives
+            raise ExportError(f"{path}: neither a TorchScript archive nor an ONNX model ({type(exc).__name__})") from None
         text = props.get(METADATA_KEY, "")
     return _parse_metadata(path, text)
 
 
-def load_exported(path, runtime: Optional[str] = None) -> ExportedModel:
+def load_exported(path) -> ExportedModel:
     """Load an exported file: TorchScript through ``torch.jit.load``, ONNX through onnxruntime."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such exported model")
+    path = _existing(path)
+    metadata = read_metadata(path)
     if _is_zip(path):
-        extra = {METADATA_FILE: ""}
-        module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
-        metadata = _parse_metadata(path, extra[METADATA_FILE])
+        try:
+            module = torch.jit.load(str(path), map_location="cpu")
+        except RuntimeError as exc:
+            raise ExportError(f"{path}: torch.jit.load refused it ({str(exc).splitlines()[0]})") from None
 
         def run(inputs):
             with torch.inference_mode():
@@ -359,15 +366,21 @@ def load_exported(path, runtime: Optional[str] = None) -> ExportedModel:
 
         return ExportedModel(path, metadata, run, "torch.jit.load")
     ort = _require("onnxruntime")
-    metadata = read_metadata(path)
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    names = [i.name for i in session.get_inputs()]
+    names = {i.name for i in session.get_inputs()}  # the exporter drops inputs the model never reads
 
     def run(inputs):
         feed = {s["name"]: np.ascontiguousarray(a) for s, a in zip(metadata["inputs"], inputs) if s["name"] in names}
         return tuple(session.run([o["name"] for o in metadata["outputs"]], feed))
 
     return ExportedModel(path, metadata, run, f"onnxruntime {ort.__version__}")
+
+
+def _existing(path) -> Path:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such exported model")
+    return path
 
 
 def _is_zip(path: Path) -> bool:

@@ -113,6 +113,10 @@ def test_a_file_without_socialpose_metadata_is_refused(tmp_path):
     torch.jit.save(torch.jit.trace(nn.Linear(2, 2), torch.zeros(1, 2)), str(plain))
     with pytest.raises(ExportError, match="not a socialpose export"):
         load_exported(plain)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a model")
+    with pytest.raises(ExportError):  # neither format (or, without onnx, the extra it would need)
+        read_metadata(garbage)
 
 
 def test_an_unknown_format_is_refused(checkpoints, tmp_path):
