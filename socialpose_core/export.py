@@ -20,6 +20,7 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Optional, Sequence
@@ -493,8 +494,10 @@ def _write(module: ExportModule, example: list, metadata: dict, format: str, out
     import warnings
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
+    # a private folder beside the target, the file under its final name (TorchScript names its
+    # archive's root folder after the file), moved into place once complete
+    folder = tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.")
+    tmp = os.path.join(folder, out.name)
     text = json.dumps(metadata, sort_keys=True)
     try:
         with traceable(), torch.no_grad(), warnings.catch_warnings():
@@ -514,8 +517,7 @@ def _write(module: ExportModule, example: list, metadata: dict, format: str, out
         raise ExportError(f"{metadata['backbone']} does not trace to {format}: {type(exc).__name__}: "
                           f"{str(exc).splitlines()[0] if str(exc) else ''}") from exc
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _write_onnx(module, example, metadata, tmp: str, text: str):
