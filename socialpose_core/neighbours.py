@@ -7,6 +7,10 @@ puts a prediction on that batch back on the original agents, the dropped ones ma
 ``pred_valid = False``. Everything is batched (one sort and one gather per batch); a rule that
 drops nobody in this batch gives the batch itself and a scatter that returns its argument.
 
+``AgentRows(keep)`` is the same idea inside a model: the rows of a flat [B*N, ...] agent tensor
+that hold agents worth computing, packed (``take``) and put back (``put``), so a padded or an
+unpredicted agent costs nothing where that pays (``PACK_DEVICES``).
+
 The closest approach of an agent is its smallest distance to the primary over the frames where
 both are known: the whole window in training, the observed frames otherwise (``NeighbourRule``
 cites the references for both rules).
@@ -74,6 +78,44 @@ class Selection:
         )
 
 
+# Devices where ``AgentRows`` packs: on the CPU a padded agent costs as much as a real one and
+# finding the real ones costs nothing; on an accelerator packing needs their count on the host
+# (``nonzero``: a synchronisation every step), so there the padded slots are computed and masked.
+PACK_DEVICES = frozenset({"cpu"})
+
+
+class AgentRows:
+    """The rows of a flat [B*N, ...] agent tensor the parts compute: where ``keep`` [B, N] is True
+    when packing (``PACK_DEVICES``), every row otherwise (``index`` None: no copies at all).
+
+    ``take`` packs [B*N, ...] -> [P, ...]; ``put`` unpacks (zeros in the other rows); ``to_groups``
+    / ``from_groups`` turn packed rows of L tokens each into the attention groups [B*L, N, c] of a
+    scene's agents at one token position, and back.
+    """
+
+    def __init__(self, keep: torch.Tensor):
+        self.b, self.n = keep.shape
+        self.index = keep.flatten().nonzero().squeeze(1) if keep.device.type in PACK_DEVICES else None
+
+    def take(self, x: torch.Tensor) -> torch.Tensor:
+        return x if self.index is None else x.index_select(0, self.index)
+
+    def put(self, x: torch.Tensor) -> torch.Tensor:
+        if self.index is None:
+            return x
+        return x.new_zeros((self.b * self.n, *x.shape[1:])).index_copy(0, self.index, x)
+
+    def to_groups(self, x: torch.Tensor) -> torch.Tensor:
+        """[P, L, c] -> [B*L, N, c] (absent agents zero)."""
+        length, c = x.shape[1], x.shape[2]
+        return self.put(x).view(self.b, self.n, length, c).transpose(1, 2).reshape(self.b * length, self.n, c)
+
+    def from_groups(self, y: torch.Tensor) -> torch.Tensor:
+        """[B*L, N, c] -> [P, L, c]."""
+        length, c = y.shape[0] // self.b, y.shape[2]
+        return self.take(y.view(self.b, length, self.n, c).transpose(1, 2).reshape(self.b * self.n, length, c))
+
+
 def closest_approach(batch, training: bool) -> torch.Tensor:
     """[B, N] each agent's smallest squared distance to the primary over the frames both are known
     (the whole window in training, the observed frames otherwise); inf where never both known."""
@@ -108,14 +150,24 @@ def kept_agents(batch, rule: NeighbourRule, training: bool) -> Optional[torch.Te
 
 
 def select(batch, rule: NeighbourRule, training: bool) -> Selection:
-    """The compact batch of the agents ``rule`` keeps (module docstring)."""
+    """The compact batch of the agents ``rule`` keeps (module docstring).
+
+    Host synchronisations: none for a ``nearest`` rule, whose compact width is known from the
+    shapes (``min(nearest, N)``: a batch ``collate`` made has a scene of N agents, which keeps
+    ``nearest``); one (the widest kept count and the dropped count, in one ``tolist``) where
+    ``within_m`` applies, whose kept counts only the data can tell.
+    """
+    within = rule.within_m is not None and (training or rule.within_m_at_prediction)
+    if rule.keeps_all(training) or (not within and batch.N <= rule.nearest):
+        return Selection(batch)  # nobody can be dropped
     keep = kept_agents(batch, rule, training)
-    if keep is None:
-        return Selection(batch)
-    count = keep.sum(dim=1)
-    widest, dropped = torch.stack([count.max(), (batch.agent_valid & ~keep).sum()]).tolist()
-    if dropped == 0:
-        return Selection(batch)
+    if within:
+        count = keep.sum(dim=1)
+        widest, dropped = torch.stack([count.max(), (batch.agent_valid & ~keep).sum()]).tolist()
+        if dropped == 0:
+            return Selection(batch)
+    else:
+        widest = rule.nearest
     order = (~keep).to(torch.uint8).argsort(dim=1, stable=True)[:, :widest]  # kept agents first, in order
     slot_valid = keep.gather(1, order)
     return Selection(batch.gather_agents(order, slot_valid), order, slot_valid, batch.N)

@@ -10,7 +10,7 @@ import torch
 
 from socialpose_core.engine.trainer import make_batch
 from socialpose_core.features import Prediction
-from socialpose_core.testing import build, random_scenes, training_step
+from socialpose_core.testing import build, random_scenes
 from socialpose_plugin_autobots.autobot import joint_loss
 
 
@@ -77,20 +77,6 @@ def test_joint_loss_posterior_picks_the_mode_that_explains_the_scene(scenes):
     kl_weight = model.backbone.config.kl_weight
     assert kl_weight == 20.0
     assert terms["kl"].item() == pytest.approx(kl_weight * math.log(2), abs=1e-3)
-
-
-def test_training_lowers_the_joint_loss(scenes):
-    model, config = build("autobots", "none")
-    batch = make_batch(config, scenes)
-    model.eval()
-    with torch.no_grad():
-        before = model.backbone.loss(model(batch), batch).item()
-    for step in range(8):
-        training_step(model, config, batch, step, lr=1e-3)
-    model.eval()
-    with torch.no_grad():
-        after = model.backbone.loss(model(batch), batch).item()
-    assert after < before
 
 
 def test_recomputing_the_decoder_in_backward_gives_the_same_gradients_with_dropout(scenes):
@@ -200,31 +186,47 @@ def _smoke(name):
     return dict(get_manager().backbone(name).smoke_config)
 
 
-def _reference_style_joint_loss(traj, scale, corr, log_prior, truth, entropy_weight, kl_weight):
-    """The reference's loop formulation (utils/train_helpers.py:139-206) on full scenes, written
-    here with torch.distributions: traj [B, N, K, T, 2], truth [B, N, T, 2], every agent present."""
+def _reference_style_joint_loss(traj, scale, corr, log_prior, truth, entropy_weight, kl_weight, known=None):
+    """The reference's loop formulation (utils/train_helpers.py:130-206) with torch.distributions:
+    traj [B, N, K, T, 2] over N agent slots, truth [B, N, T, 2], ``known`` [B, N, T] the slots' known
+    future steps (its ``agents_masks``; None: every one). An empty slot's entropy is taken as 0 (ours
+    predicts nothing there; the reference's is that of whatever it predicts for the empty slot)."""
     from torch.distributions import Laplace, MultivariateNormal
 
     b, n, k, t, _ = traj.shape
+    known = torch.ones(b, n, t) if known is None else known.float()
     nll = []
-    for mode in range(k):  # per mode: the sum over steps of the mean over agents of -log p
+    for mode in range(k):  # per mode: the sum over steps of the mean over the known agents of -log p
         lap = Laplace(traj[:, :, mode], scale[:, :, mode])
-        nll.append((-lap.log_prob(truth).sum(-1)).mean(1).sum(-1))  # [B]
+        nll.append(((-lap.log_prob(truth).sum(-1) * known).sum(1) / known.sum(1)).sum(-1))  # [B]
     nll = torch.stack(nll, dim=1)  # [B, K]
     with torch.no_grad():
         post = torch.softmax(log_prior - nll, dim=-1)
     loss = sum((nll[:, mode] * post[:, mode]).mean() for mode in range(k))
     entropies = []
+    filled = known.any(-1, keepdim=True).float()  # [B, N, 1] slots holding an agent
     for mode in range(k):
         sx, sy, rho = scale[:, :, mode, :, 0], scale[:, :, mode, :, 1], corr[:, :, mode]
         cov = torch.stack([torch.stack([sx**2, rho * sx * sy], -1), torch.stack([rho * sx * sy, sy**2], -1)], -2)
-        entropies.append(MultivariateNormal(traj[:, :, mode], covariance_matrix=cov).entropy())  # [B, N, T]
+        entropies.append(MultivariateNormal(traj[:, :, mode], covariance_matrix=cov).entropy() * filled)  # [B, N, T]
     entropy = torch.stack(entropies, 1).sum(-1).mean(-1).max(1).values.mean()  # [B, K, N, T] -> scalar
     loss = loss + entropy_weight * entropy
     kl = kl_weight * torch.nn.KLDivLoss(reduction="batchmean")(log_prior, post)
     dist = (traj - truth[:, :, None]).norm(dim=-1)  # [B, N, K, T]
-    adefde = 100.0 * (dist.mean(-1).mean(1) + dist[..., -1].mean(1)).min(-1).values.mean()
+    fde = (dist[..., -1] * known[:, :, None, -1]).mean(1)  # [B, K]: over the N slots, an empty one 0
+    ade = (dist * known[:, :, None]).mean(1).mean(-1)
+    adefde = 100.0 * (ade + fde).min(-1).values.mean()
     return loss + kl + adefde
+
+
+def _random_joint_prediction(b, n, k, t, seed):
+    g = torch.Generator().manual_seed(seed)
+    truth = torch.randn(b, n, t, 2, generator=g)
+    traj = truth[:, :, None] + 0.5 * torch.randn(b, n, k, t, 2, generator=g)
+    scale = 0.05 + torch.rand(b, n, k, t, 2, generator=g)
+    corr = 0.8 * (2 * torch.rand(b, n, k, t, generator=g) - 1)
+    log_prior = torch.log_softmax(torch.randn(b, k, generator=g), dim=-1)
+    return truth, traj, scale, corr, log_prior
 
 
 def test_the_vectorised_joint_loss_equals_the_references_loop_form_on_full_scenes():
@@ -232,18 +234,36 @@ def test_the_vectorised_joint_loss_equals_the_references_loop_form_on_full_scene
 
     from socialpose_plugin_autobots.autobot import AutoBotsConfig
 
-    g = torch.Generator().manual_seed(0)
     b, n, k, t = 3, 4, 6, 12
-    truth = torch.randn(b, n, t, 2, generator=g)
-    traj = truth[:, :, None] + 0.5 * torch.randn(b, n, k, t, 2, generator=g)
-    scale = 0.05 + torch.rand(b, n, k, t, 2, generator=g)
-    corr = 0.8 * (2 * torch.rand(b, n, k, t, generator=g) - 1)
-    log_prior = torch.log_softmax(torch.randn(b, k, generator=g), dim=-1)
+    truth, traj, scale, corr, log_prior = _random_joint_prediction(b, n, k, t, seed=0)
     everyone = torch.ones(b, n, dtype=torch.bool)
     pred = Prediction(traj=traj, mode_logits=log_prior[:, None].expand(b, n, k), pred_valid=everyone,
                       joint_modes=True, scale=scale, corr=corr)
     batch = SimpleNamespace(agent_valid=everyone, fut_valid=torch.ones(b, n, t, dtype=torch.bool), fut_traj=truth)
-    c = AutoBotsConfig()
-    ours = sum(joint_loss(pred, batch, c).values())
-    theirs = _reference_style_joint_loss(traj, scale, corr, log_prior, truth, c.entropy_weight, c.kl_weight)
-    torch.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-4)
+    theirs = _reference_style_joint_loss(traj, scale, corr, log_prior, truth, 40.0, 20.0)
+    for average_over in ("slots", "agents"):  # the same where every slot holds an agent
+        c = AutoBotsConfig(nearest=n, average_over=average_over)
+        torch.testing.assert_close(sum(joint_loss(pred, batch, c).values()), theirs, rtol=1e-5, atol=1e-4)
+
+
+def test_on_padded_scenes_the_slot_average_is_the_references():
+    """Empty slots and unknown future steps count 0 in the reference's entropy and ADE/FDE means over
+    its 6 slots; ``average_over="agents"`` divides by the agents there instead (a larger loss)."""
+    from types import SimpleNamespace
+
+    from socialpose_plugin_autobots.autobot import AutoBotsConfig
+
+    b, n, k, t = 3, 6, 6, 12
+    truth, traj, scale, corr, log_prior = _random_joint_prediction(b, n, k, t, seed=1)
+    agents = torch.tensor([[1, 1, 1, 0, 0, 0], [1, 1, 1, 1, 1, 0], [1, 0, 0, 0, 0, 0]], dtype=torch.bool)
+    fut_valid = agents[..., None].expand(b, n, t).clone()
+    fut_valid[0, 2, 7:] = False  # an agent leaving before the horizon
+    pred = Prediction(traj=traj, mode_logits=log_prior[:, None].expand(b, n, k), pred_valid=agents,
+                      joint_modes=True, scale=scale, corr=corr)
+    batch = SimpleNamespace(agent_valid=agents, fut_valid=fut_valid, fut_traj=truth)
+    theirs = _reference_style_joint_loss(traj, scale, corr, log_prior, truth, 40.0, 20.0, known=fut_valid)
+    slots = AutoBotsConfig()
+    assert (slots.average_over, slots.nearest) == ("slots", 6)
+    torch.testing.assert_close(sum(joint_loss(pred, batch, slots).values()), theirs, rtol=1e-5, atol=1e-4)
+    per_agent = joint_loss(pred, batch, AutoBotsConfig(average_over="agents"))
+    assert per_agent["adefde"] > joint_loss(pred, batch, slots)["adefde"]

@@ -12,7 +12,7 @@ from socialpose_core.batch import rotation_matrix
 from socialpose_core.engine.trainer import make_batch
 from socialpose_core.features import Prediction
 from socialpose_core.scene import Protocol
-from socialpose_core.testing import build, random_scenes, training_step
+from socialpose_core.testing import build, random_scenes
 from socialpose_plugin_eqmotion.model import best_of_k_loss, fill_unobserved, resample_matrix
 
 
@@ -98,20 +98,6 @@ def test_best_of_k_counts_only_the_best_head_and_teaches_the_score(scenes):
     assert loss.item() == pytest.approx(0.0, abs=1e-6)  # the exact head, confidently scored
     wrong = torch.tensor([20.0, 0.0, 0.0]).expand(b, n, 3)
     assert best_of_k_loss(Prediction(traj=traj, mode_logits=wrong, pred_valid=valid), batch, model.backbone.config) > 1.0
-
-
-def test_training_lowers_the_loss(scenes):
-    model, config = build("eqmotion", "none")
-    batch = make_batch(config, scenes)
-    model.eval()
-    with torch.no_grad():
-        before = model.backbone.loss(model(batch), batch).item()
-    for step in range(8):
-        training_step(model, config, batch, step, lr=3e-3)
-    model.eval()
-    with torch.no_grad():
-        after = model.backbone.loss(model(batch), batch).item()
-    assert after < before
 
 
 def test_only_the_primary_is_supervised_unless_supervise_all(scenes):

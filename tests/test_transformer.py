@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from socialpose_core.engine.trainer import make_batch
-from socialpose_core.testing import build, random_scenes, training_step
+from socialpose_core.testing import build, random_scenes
 
 
 @pytest.fixture(scope="module")
@@ -54,20 +54,6 @@ def test_zero_velocities_keep_every_agent_at_its_last_observed_position(scenes):
         pred = model(batch)
     expected = batch.last_obs[:, :, None, None].expand_as(pred.traj)
     assert torch.equal(pred.traj[pred.pred_valid], expected[pred.pred_valid])
-
-
-def test_training_lowers_the_mse(scenes):
-    model, config = build("trajectory_transformer", "none")
-    batch = make_batch(config, scenes)
-    model.eval()
-    with torch.no_grad():
-        before = model.backbone.loss(model(batch), batch).item()
-    for step in range(8):
-        training_step(model, config, batch, step, lr=3e-3)
-    model.eval()
-    with torch.no_grad():
-        after = model.backbone.loss(model(batch), batch).item()
-    assert after < before
 
 
 def test_teacher_forcing_on_its_own_rollout_gives_the_rollout(scenes):

@@ -31,6 +31,7 @@ from torch.utils.checkpoint import checkpoint
 
 from socialpose_core.backbone import Backbone, NeighbourRule, TrainDefaults
 from socialpose_core.features import Features, Prediction
+from socialpose_core.neighbours import AgentRows
 from socialpose_core.pose_encoder import sinusoidal_encoding
 from socialpose_core.scene import AGENT_CLASSES
 
@@ -61,6 +62,10 @@ class AutoBotsConfig:
         each agent's smallest distance to the primary over the scene's frames); dataset.py:9
         (``num_others = 5``). None keeps every agent.
     checkpoint_decoder False: ours (memory only; the same gradients).
+    average_over "slots": the entropy and ADE/FDE terms are means over the scene's ``nearest`` agent
+        slots, an empty slot counting 0, as the reference's (utils/train_helpers.py:177 ``.mean(2)``,
+        :194-197 ``.mean(-1)`` over its 6 slots); the paper follows "the original loss
+        implementations" (§IV-D). "agents": means over the agents there (and with ``nearest`` None).
     """
 
     hidden: int = 128
@@ -84,6 +89,7 @@ class AutoBotsConfig:
     # decoder runs on B·K·N·T tokens and holds most of training's memory; about half the peak
     # memory for about 45 % more time per training step (docs/backbones_attention.md)
     checkpoint_decoder: bool = False
+    average_over: str = attrs.field(default="slots", validator=validators.in_(("slots", "agents")))
 
 
 # -- attention building blocks ------------------------------------------------------------------
@@ -115,15 +121,17 @@ def copy_first(layers: nn.ModuleList) -> nn.ModuleList:
     return layers
 
 
-# The fast paths (no mask where every key is allowed, is_causal, the decoder's per-class first
-# layer at inference). False: the plain eager path with every mask materialised, which
-# benchmarks/speed.py compares the fast one against (same predictions to 1e-5).
+# The fast paths (is_causal, the decoder's per-class first layer at inference). False: the plain
+# eager path with every mask materialised, which benchmarks/speed.py compares the fast one against
+# (same predictions to 1e-5).
 FAST = True
 
-
-def unless_all(allowed: torch.Tensor) -> Optional[torch.Tensor]:
-    """None where every key may be read (SDPA then needs no mask and takes its fused kernel)."""
-    return None if FAST and bool(allowed.all()) else allowed
+def agent_keys(present: torch.Tensor) -> torch.Tensor:
+    """present [B, N, L] -> [B*L, N, N]: at each token position an agent reads the agents present
+    there and itself (so a query is never without a key)."""
+    b, n, length = present.shape
+    keys = present.transpose(1, 2).reshape(b * length, 1, n)
+    return keys | torch.eye(n, dtype=torch.bool, device=present.device)
 
 
 class _MaskedScale(torch.autograd.Function):
@@ -183,17 +191,29 @@ class Attention(nn.Module):
             if linear.bias is not None:
                 nn.init.zeros_(linear.bias)
 
-    def forward(self, x, context, allowed, causal: bool = False, q=None):
-        """``allowed`` None: every key (``causal``: every earlier one); ``q`` the projected queries if known."""
-        b, lq, d = x.shape
-        lk, h = context.shape[1], self.heads
-        q = (self.q(x) if q is None else q).view(b, lq, h, d // h).transpose(1, 2)
-        k, v = self.kv(context).view(b, lk, 2, h, d // h).permute(2, 0, 3, 1, 4)
+    def forward(self, x, context, allowed, causal: bool = False, q=None, rows: Optional[AgentRows] = None):
+        """``allowed`` None: every key (``causal``: every earlier one); ``q`` the projected queries if known.
+
+        ``rows``: self-attention across agents; x [P, L, d] holds each packed agent's L tokens and
+        the attention runs in the groups ``rows.to_groups`` makes (``allowed`` [B*L, N, N]), the
+        projections on the packed tokens only.
+        """
+        if rows is not None:
+            d = x.shape[-1]
+            qkv = rows.to_groups(torch.cat([self.q(x), self.kv(x)], dim=-1))  # [B*L, N, 3d]
+            q, kv = qkv[..., :d], qkv[..., d:]
+        else:
+            q, kv = (self.q(x) if q is None else q), self.kv(context)
+        b, lq, d = q.shape
+        lk, h = kv.shape[1], self.heads
+        q = q.reshape(b, lq, h, d // h).transpose(1, 2)
+        k, v = kv.reshape(b, lk, 2, h, d // h).permute(2, 0, 3, 1, 4)
         y = F.scaled_dot_product_attention(
             q, k, v, attn_mask=None if allowed is None else allowed[:, None],
             dropout_p=self.dropout if self.training else 0.0, is_causal=causal and allowed is None,
         )
-        return self.out(y.transpose(1, 2).reshape(b, lq, d))
+        y = y.transpose(1, 2).reshape(b, lq, d)
+        return self.out(y if rows is None else rows.from_groups(y))
 
 
 class EncoderLayer(nn.Module):
@@ -206,8 +226,8 @@ class EncoderLayer(nn.Module):
         self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
         self.drop = Dropout(dropout)
 
-    def forward(self, x, allowed):
-        x = self.norm1(x + self.drop(self.attn(x, x, allowed)))
+    def forward(self, x, allowed, rows: Optional[AgentRows] = None):
+        x = self.norm1(x + self.drop(self.attn(x, x, allowed, rows=rows)))
         return self.norm2(x + self.drop(self.ff(x)))
 
 
@@ -231,31 +251,33 @@ class DecoderLayer(nn.Module):
         return self.norm1(y + self.drop(self.self_attn(y, y, causal)))
 
     def forward(self, x, memory, memory_allowed, table=None):
-        """x [B, K, N, T, d]: each (mode, agent) over its future steps; memory [B*N, T_obs, d] per agent.
+        """x [P, K, T, d]: each (agent, mode) over its future steps; memory [P, T_obs, d] per agent.
 
         The cross-attention groups an agent's K x T queries, so its memory is projected once.
-        ``table`` (inference, first layer): (per-class inputs [C, K, T, d], classes [B, N]) — the
+        ``table`` (inference, first layer): (per-class inputs [C, K, T, d], classes [P]) — the
         input then depends only on the agent's class and the mode, so the self-attention sub-layer
         and the cross-attention's query projection run once per class and are gathered (x unused).
         """
         if table is not None:
             rows, classes = table
             c, k, t, d = rows.shape
-            b, n = classes.shape
             y_rows = self.self_block(rows.reshape(c * k, t, d)).view(c, k * t, d)
-            q_rows = self.cross_attn.q(y_rows)
-            y, q = y_rows[classes].view(b * n, k * t, d), q_rows[classes].view(b * n, k * t, d)
+            y, q = y_rows[classes], self.cross_attn.q(y_rows)[classes]
         else:
-            b, k, n, t, d = x.shape
-            y = self.self_block(x.reshape(b * k * n, t, d))
-            y, q = y.view(b, k, n, t, d).transpose(1, 2).reshape(b * n, k * t, d), None
+            p, k, t, d = x.shape
+            y, q = self.self_block(x.reshape(p * k, t, d)).view(p, k * t, d), None
         y = self.norm2(y + self.drop(self.cross_attn(y, memory, memory_allowed, q=q)))
         y = self.norm3(y + self.drop(self.ff(y)))
-        return y.view(b, n, k, t, d).transpose(1, 2)
+        return y.view(-1, k, t, d)
 
 
 def encoder_layer(c: AutoBotsConfig) -> EncoderLayer:
     return EncoderLayer(c.hidden, c.heads, c.tx_hidden, c.dropout, c.attention_dropout)
+
+
+def step_keys(mask: torch.Tensor) -> torch.Tensor:
+    """[P, T] observed steps -> [P, 1, T] the keys each step reads (every step where none is observed)."""
+    return never_empty(mask)[:, None, :]
 
 
 class TemporalBlock(nn.Module):
@@ -267,31 +289,24 @@ class TemporalBlock(nn.Module):
         self.register_buffer("time_encoding", sinusoidal_encoding(obs_len, c.hidden), persistent=False)
 
     def forward(self, x, mask):
-        """x [A, T, d], mask [A, T] -> [A, T, d]."""
+        """x [P, T, d], mask [P, T] -> [P, T, d]."""
         x = x + self.time_encoding[: x.shape[1]]
-        allowed = unless_all(mask)
-        allowed = None if allowed is None else never_empty(allowed)[:, None, :]
+        allowed = step_keys(mask)
         for layer in self.layers:
             x = layer(x, allowed)
         return x
 
 
 class SocialLayer(nn.Module):
-    """At each step, each agent attends to the agents of its scene observed at that step (and itself)."""
+    """At each token position, each agent attends to the agents of its scene present there (and itself)."""
 
     def __init__(self, c: AutoBotsConfig):
         super().__init__()
         self.layer = encoder_layer(c)
 
-    def forward(self, x, present, b: int, n: int):
-        """x [B, N, L, d] (L steps), present [B, N, L] -> [B, N, L, d]."""
-        length, d = x.shape[2], x.shape[3]
-        xs = x.transpose(1, 2).reshape(b * length, n, d)
-        allowed = None
-        if not (FAST and bool(present.all())):
-            keys = present.transpose(1, 2).reshape(b * length, 1, n)
-            allowed = keys | torch.eye(n, dtype=torch.bool, device=x.device)  # [B*L, N, N]
-        return self.layer(xs, allowed).view(b, length, n, d).transpose(1, 2)
+    def forward(self, x, rows: AgentRows, allowed):
+        """x [P, L, d] (each packed agent's L tokens), allowed [B*L, N, N] (``agent_keys``) -> [P, L, d]."""
+        return self.layer(x, allowed, rows=rows)
 
 
 # -- the three parts ----------------------------------------------------------------------------
@@ -306,9 +321,10 @@ class AutoBotSequenceEncoder(nn.Module):
         self.temporal = TemporalBlock(c, obs_len)
 
     def forward(self, batch, pose):
+        rows = AgentRows(batch.agent_valid)
         mask = batch.flat(batch.obs_valid)  # [A, T]
-        x = self.embed(batch.flat(batch.obs_traj))  # [A, T, d]
-        return Features.from_steps(self.temporal(x, mask), mask)
+        x = self.embed(rows.take(batch.flat(batch.obs_traj)))  # [P, T, d]
+        return Features.from_steps(rows.put(self.temporal(x, rows.take(mask))), mask)
 
 
 class AutoBotSocialEncoder(nn.Module):
@@ -322,14 +338,13 @@ class AutoBotSocialEncoder(nn.Module):
         self.temporal = nn.ModuleList(TemporalBlock(c, obs_len) for _ in range(c.layers - 1))
 
     def forward(self, features, batch):
-        b, n = batch.B, batch.N
-        mask = features.mask  # [A, T]
-        present = batch.unflat(mask)
-        x = self.social[0](batch.unflat(features.per_step), present, b, n)
+        rows = AgentRows(batch.agent_valid)
+        allowed = agent_keys(batch.unflat(features.mask))  # [B*T, N, N]
+        mask = rows.take(features.mask)  # [P, T]
+        x = self.social[0](rows.take(features.per_step), rows, allowed)
         for temporal, social in zip(self.temporal, self.social[1:]):
-            x = batch.unflat(temporal(batch.flat(x), mask))
-            x = social(x, present, b, n)
-        return Features.from_steps(batch.flat(x), mask)
+            x = social(temporal(x, mask), rows, allowed)
+        return Features.from_steps(rows.put(x), features.mask)
 
 
 class AutoBotJointDecoder(nn.Module):
@@ -371,24 +386,24 @@ class AutoBotJointDecoder(nn.Module):
         b, n, t, k, d = batch.B, batch.N, batch.pred_len, c.modes, c.hidden
         if t != self.queries.shape[0]:
             raise ValueError(f"autobots was built for {self.queries.shape[0]} predicted steps, the batch has {t}")
-        memory, mem_mask = features.per_step, features.mask  # [A, T_obs, d], [A, T_obs]
         predicted = batch.agent_valid & batch.obs_valid[:, :, -1]  # [B, N]
+        rows = AgentRows(predicted)  # the decoder runs on the predicted agents
+        memory, mem_mask = rows.take(features.per_step), rows.take(features.mask)  # [P, T_obs, d], [P, T_obs]
 
         # the decoder's input depends only on the agent's class, the mode and the step: the query
         # MLP runs once per class ([C, K, T, d]) and every agent gathers its class's rows
         n_classes = len(AGENT_CLASSES)
-        classes = batch.agent_class.clamp(0, n_classes - 1)  # [B, N]
+        classes = rows.take(batch.flat(batch.agent_class.clamp(0, n_classes - 1)))  # [P]
         kind = self.agent_type(torch.eye(n_classes, device=memory.device, dtype=memory.dtype))  # [C, d]
         q = self.queries.transpose(0, 1)[None].expand(n_classes, k, t, d)
-        rows = self.query_mlp(torch.cat([q, kind[:, None, None].expand(n_classes, k, t, d)], dim=-1))  # [C, K, T, d]
+        table = self.query_mlp(torch.cat([q, kind[:, None, None].expand(n_classes, k, t, d)], dim=-1))  # [C, K, T, d]
         # inference (or no dropout): the first layer's self-attention runs on the class rows too
         attn_p = attention_p(c.dropout, c.attention_dropout)
         hoist = FAST and (not self.training or (c.dropout == 0.0 and attn_p == 0.0))
-        x = None if hoist else rows[classes].permute(0, 2, 1, 3, 4)  # [B, K, N, T, d]
+        x = None if hoist else table[classes]  # [P, K, T, d]
 
-        mem_allowed = unless_all(mem_mask)  # every mode of an agent reads its encoded steps
-        mem_allowed = None if mem_allowed is None else never_empty(mem_allowed)[:, None, :]
-        present = predicted[:, None, :, None].expand(b, k, n, t).reshape(b * k, n, t)
+        mem_allowed = step_keys(mem_mask)  # every mode of an agent reads its encoded steps
+        allowed = agent_keys(predicted[:, :, None].expand(b, n, k * t))  # [B*K*T, N, N]
 
         def run(layer, *args):
             if c.checkpoint_decoder and self.training and torch.is_grad_enabled():
@@ -398,19 +413,22 @@ class AutoBotJointDecoder(nn.Module):
         for temporal, social in zip(self.temporal, self.social):
             for layer in temporal:
                 if x is None:
-                    x = layer(None, memory, mem_allowed, table=(rows, classes))
+                    x = layer(None, memory, mem_allowed, table=(table, classes))
                 else:
                     x = run(layer, x, memory, mem_allowed)
-            x = run(social, x.reshape(b * k, n, t, d), present, b * k, n).reshape(b, k, n, t, d)
+            p = x.shape[0]
+            x = run(social, x.reshape(p, k * t, d), rows, allowed).reshape(p, k, t, d)
 
-        out = self.output(x).permute(0, 2, 1, 3, 4)  # [B, N, K, T, 5]
+        out = rows.put(self.output(x)).view(b, n, k, t, 5)  # [B, N, K, T, 5]; zeros where not predicted
         traj = out[..., :2]  # positions in the scene's frame, as the reference predicts them
         scale = F.softplus(out[..., 2:4]) + c.min_scale
         corr = torch.tanh(out[..., 4]) * 0.9  # reference: for stability
 
-        queries = self.mode_queries[None].expand(b * n, k, d)
-        modes = self.mode_attention(queries, memory, mem_allowed)  # [A, K, d]
-        logits = self.mode_score(modes).squeeze(-1).view(b, n, k)
+        # the mode prior reads every real agent of the scene
+        agents = AgentRows(batch.agent_valid)
+        memory, mem_mask = agents.take(features.per_step), agents.take(features.mask)
+        modes = self.mode_attention(self.mode_queries[None].expand(memory.shape[0], k, d), memory, step_keys(mem_mask))
+        logits = agents.put(self.mode_score(modes).squeeze(-1)).view(b, n, k)
         scene = (logits * batch.agent_valid[..., None]).sum(dim=1)  # [B, K]: summed over the scene's agents
         log_prior = F.log_softmax(scene, dim=-1)
         return Prediction(
@@ -446,7 +464,8 @@ def joint_loss(pred: Prediction, batch, config: AutoBotsConfig) -> dict[str, tor
 
     nll: sum over steps of the mean over the scene's agents with a known future, weighted by the
     mode posterior (no gradient through it); entropy: the largest mode's summed step entropy;
-    kl: KL(posterior || prior); adefde: the best mode's ADE + FDE over the scene's agents.
+    kl: KL(posterior || prior); adefde: the best mode's ADE + FDE. Entropy and ADE/FDE average
+    over the scene's agent slots or its agents (``config.average_over``).
     """
     agents = pred.pred_valid & batch.agent_valid  # [B, N]
     mask = (batch.fut_valid & agents[..., None]).float()  # [B, N, T]
@@ -458,16 +477,22 @@ def joint_loss(pred: Prediction, batch, config: AutoBotsConfig) -> dict[str, tor
         post = log_post.exp()
     nll_term = (nll * post).sum(-1).mean()
 
+    slots = config.nearest if config.average_over == "slots" and config.nearest is not None else None
     a = agents.float()[:, :, None, None]
-    entropy = ((_gaussian_entropy(pred) * a).sum(1) / a.sum(1).clamp_min(1.0)).sum(-1)  # [B, K]
+    entropy = (_gaussian_entropy(pred) * a).sum(1).sum(-1)  # [B, K]
+    entropy = entropy / (slots or a.sum(1).clamp_min(1.0)[..., 0])
     entropy_term = entropy.max(dim=-1).values.mean()
     kl_term = (post * (log_post - log_prior)).sum(-1).mean()
 
     dist = (pred.traj - batch.fut_traj[:, :, None]).norm(dim=-1)  # [B, N, K, T]
     m = mask[:, :, None]
-    ade = (dist * m).sum((1, 3)) / m.sum((1, 3)).clamp_min(1.0)  # [B, K]
     last = m[..., -1]
-    fde = (dist[..., -1] * last).sum(1) / last.sum(1).clamp_min(1.0)
+    if slots:  # every slot and step counts, the unknown ones as 0
+        ade = (dist * m).sum((1, 3)) / (slots * dist.shape[-1])  # [B, K]
+        fde = (dist[..., -1] * last).sum(1) / slots
+    else:
+        ade = (dist * m).sum((1, 3)) / m.sum((1, 3)).clamp_min(1.0)
+        fde = (dist[..., -1] * last).sum(1) / last.sum(1).clamp_min(1.0)
     adefde_term = (ade + fde).min(dim=-1).values.mean()
     return {
         "nll": nll_term,
@@ -517,6 +542,10 @@ class AutoBots(Backbone):
 
     def loss(self, prediction, batch):
         return sum(joint_loss(prediction, batch, self.config).values())
+
+    def loss_weight(self, prediction, batch):
+        """The joint loss is a mean over scenes: a data-parallel rank's share is its scene count."""
+        return torch.tensor(float(batch.B))
 
     def configure_optimizers(self, model, lr: float, weight_decay: float):
         params = [p for p in model.parameters() if p.requires_grad]

@@ -29,6 +29,7 @@ from torch import nn
 
 from socialpose_core.backbone import Backbone, TrainDefaults
 from socialpose_core.features import Features, Prediction
+from socialpose_core.neighbours import AgentRows
 from socialpose_core.pose_encoder import sinusoidal_encoding
 
 
@@ -149,16 +150,17 @@ class VelocityEncoder(nn.Module):
 
     def forward(self, batch, pose):
         c = self.config
+        rows = AgentRows(batch.agent_valid)  # every agent alone: padded slots are never computed
         mask = velocity_mask(batch)  # [A, T]
-        vel = batch.flat(batch.obs_vel) / (batch.dt * c.velocity_scale)
+        vel = rows.take(batch.flat(batch.obs_vel)) / (batch.dt * c.velocity_scale)
         # the reference's first token is the first velocity (src[:, 1:]) at time 0: step k reads k - 1
         steps = (torch.arange(vel.shape[1], device=vel.device) - 1).clamp_min(0)
         x = self.embed(vel) * math.sqrt(c.d_model) + self.time_encoding[steps]
         x = self.drop(x)
-        allowed = never_empty(mask)[:, None, :]
+        allowed = never_empty(rows.take(mask))[:, None, :]
         for layer in self.layers:
             x = layer(x, allowed)
-        return Features.from_steps(self.norm(x), mask)
+        return Features.from_steps(rows.put(self.norm(x)), mask)
 
 
 def forward_fill(pos: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -209,10 +211,12 @@ class VelocityDecoder(nn.Module):
         if (t_obs, t) != (self.obs_len, self.pred_len):
             raise ValueError(f"trajectory_transformer was built for {self.obs_len} + {self.pred_len} steps, "
                              f"the batch has {t_obs} + {t}")
-        memory = self.memory_projection(features.per_step)  # [A, T_obs, d]
-        allowed = never_empty(features.mask)[:, None, :]
+        valid = batch.agent_valid & batch.obs_valid[:, :, -1]
+        rows = AgentRows(valid)  # only the predicted agents are decoded
+        memory = self.memory_projection(rows.take(features.per_step))  # [P, T_obs, d]
+        allowed = never_empty(rows.take(features.mask))[:, None, :]
         scale = batch.dt * c.velocity_scale
-        start = Features.from_steps(batch.flat(batch.obs_traj), batch.flat(batch.obs_valid)).final  # [A, 2]
+        start = rows.take(Features.from_steps(batch.flat(batch.obs_traj), batch.flat(batch.obs_valid)).final)  # [P, 2]
         a = memory.shape[0]
         if c.decoding == "queries":
             x = (self.queries + self.time_encoding[t_obs:]).expand(a, t, c.d_model)
@@ -223,8 +227,9 @@ class VelocityDecoder(nn.Module):
             token = memory.new_tensor([0.0, 0.0, 1.0]).expand(a, 1, 3)
             if self.training:
                 # teacher forcing: the true velocities in, each step's position from the true previous one
-                known = torch.cat([torch.ones_like(batch.flat(batch.fut_valid)[:, :1]), batch.flat(batch.fut_valid)], 1)
-                path = forward_fill(torch.cat([start[:, None], batch.flat(batch.fut_traj)], dim=1), known)
+                fut_valid, fut_traj = rows.take(batch.flat(batch.fut_valid)), rows.take(batch.flat(batch.fut_traj))
+                known = torch.cat([torch.ones_like(fut_valid[:, :1]), fut_valid], 1)
+                path = forward_fill(torch.cat([start[:, None], fut_traj], dim=1), known)
                 truth = (path[:, 1:] - path[:, :-1]) / scale  # [A, T, 2]
                 steps = torch.cat([token, F.pad(truth[:, :-1], (0, 1))], dim=1)
                 positions = path[:, :-1] + self.decode(steps, memory, allowed) * scale
@@ -234,8 +239,7 @@ class VelocityDecoder(nn.Module):
                     nxt = self.decode(steps, memory, allowed)[:, -1:]
                     steps = torch.cat([steps, F.pad(nxt, (0, 1))], dim=1)
                 positions = start[:, None] + (steps[:, 1:, :2] * scale).cumsum(dim=1)
-        traj = batch.unflat(positions)[:, :, None]  # [B, N, 1, T_pred, 2]
-        valid = batch.agent_valid & batch.obs_valid[:, :, -1]
+        traj = batch.unflat(rows.put(positions))[:, :, None]  # [B, N, 1, T_pred, 2]
         return Prediction(traj=traj, mode_logits=traj.new_zeros(batch.B, batch.N, 1), pred_valid=valid)
 
 

@@ -32,6 +32,7 @@ from torch import nn
 
 from socialpose_core.backbone import Backbone, TrainDefaults
 from socialpose_core.features import Features, Prediction
+from socialpose_core.neighbours import AgentRows
 
 
 @attrs.frozen
@@ -217,8 +218,9 @@ class SocialTransmotionModel(nn.Module):
             tokens = torch.cat([tokens, pose], dim=2)
             ok = torch.cat([traj_ok, joint_ok.reshape(b, n, t_obs * j)], dim=2)
 
-        # cross-modality Transformer: each agent's own tokens
-        local = self.cmt(tokens.reshape(b * n, -1, d), ok.reshape(b * n, -1))
+        # cross-modality Transformer: each real agent's own tokens (padded slots are never computed)
+        rows = AgentRows(batch.agent_valid)
+        local = rows.put(self.cmt(rows.take(tokens.reshape(b * n, -1, d)), rows.take(ok.reshape(b * n, -1))))
         traj_tokens = local[:, :frames].reshape(b, n * frames, d)
         # social Transformer: the trajectory tokens of all the scene's agents
         social = self.st(traj_tokens, traj_ok.reshape(b, n * frames))
