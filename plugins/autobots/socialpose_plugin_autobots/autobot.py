@@ -13,8 +13,11 @@ agents of a scene at each step) alternate. The parts:
 
 The loss is the joint loss of the reference code: NLL under the mode posterior, KL from the
 posterior to the predicted mode prior, the entropy regulariser and the (100x) ADE/FDE term of the
-best mode. Attention masks exclude padded agents and unobserved steps exactly, so a scene gives
-the same prediction alone or in any batch.
+best mode, its entropy and ADE/FDE averaged over the reference's 6 agent slots. Attention masks
+exclude padded agents and unobserved steps exactly, so a scene gives the same prediction alone or
+in any batch; on the CPU the parts run on the real agents only (``AgentRows``: the decoder on the
+predicted ones), the attention across agents alone seeing the padded layout, so padding costs
+next to nothing there.
 """
 
 from __future__ import annotations
