@@ -1,7 +1,8 @@
 """Evaluation metrics: one value per scene ([B] tensors, NaN where a metric does not apply).
 
 ADE / FDE use the most likely mode of the primary agent (Trajnet++ convention); minADE / minFDE
-the best of the K modes; ``ade_all`` / ``fde_all`` (and their best-of-K ``min_*_all``) average
+the best of the K modes; ``topk_ade`` / ``topk_fde`` Trajnet++'s Top-3 (the 3 most likely modes, the
+FDE of the ADE-best one); ``ade_all`` / ``fde_all`` (and their best-of-K ``min_*_all``) average
 over every predicted agent with a known future (the ETH/UCY convention as published). Col-I and
 Col-II follow Trajnet++'s evaluator: the primary's prediction collides with a neighbour's
 prediction (Col-I) or its ground truth (Col-II) when, with each step interpolated into two parts,
@@ -65,6 +66,35 @@ def min_ade(prediction, batch):
 def min_fde(prediction, batch):
     err, _, valid = _mode_errors(prediction, batch)
     return _nan_where(_last_valid_error(err, valid).min(-1).values, valid[:, 0].any(-1))
+
+
+TOP_K = 3  # modes of Trajnet++'s Top-3 (trajnetplusplustools.metrics.topk, k_samples=3)
+
+
+def _top_k_best(prediction, batch):
+    """Errors [B, K', T] of the primary's TOP_K most likely modes and the index of the one with the
+    lowest ADE (the first on ties), as Trajnet++ picks it."""
+    err, v, valid = _mode_errors(prediction, batch)
+    order = prediction.mode_logits[:, 0].sort(dim=-1, descending=True, stable=True).indices[:, :TOP_K]
+    err = err.gather(1, order[..., None].expand(-1, -1, err.shape[-1]))
+    v, valid = v[:, :TOP_K], valid[:, :TOP_K]
+    ade = err.sum(-1) / v.sum(-1).clamp_min(1)
+    return err, valid, ade.argmin(-1, keepdim=True), ade
+
+
+def topk_ade(prediction, batch):
+    """Trajnet++'s Top-3 ADE: the lowest ADE of the primary's 3 most likely modes; NaN with fewer
+    than 3 modes (the evaluator then reports none: trajnet_evaluator.py ``num_predictions > 1``)."""
+    err, valid, best, ade = _top_k_best(prediction, batch)
+    ok = valid[:, 0].any(-1) & (prediction.num_modes >= TOP_K)
+    return _nan_where(ade.gather(1, best).squeeze(1), ok)
+
+
+def topk_fde(prediction, batch):
+    """Trajnet++'s Top-3 FDE: the FDE of the mode that gives the Top-3 ADE (not the lowest FDE)."""
+    err, valid, best, _ = _top_k_best(prediction, batch)
+    fde = _last_valid_error(err, valid).gather(1, best).squeeze(1)
+    return _nan_where(fde, valid[:, 0].any(-1) & (prediction.num_modes >= TOP_K))
 
 
 def _all_agents(prediction, batch):
@@ -172,4 +202,6 @@ BUILTIN_METRICS = {
     "min_fde_all": min_fde_all,
     "col_i": col_i,
     "col_ii": col_ii,
+    "topk_ade": topk_ade,
+    "topk_fde": topk_fde,
 }

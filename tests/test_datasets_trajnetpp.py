@@ -118,8 +118,11 @@ def test_write_predictions_format(tmp_path):
     rows = [json.loads(x) for x in out.read_text().splitlines()]
     assert rows[0]["scene"]["id"] == 0 and rows[0]["scene"]["p"] == 1
     tracks = [r["track"] for r in rows[1:]]
-    assert len(tracks) == 3 * 12 and {t["prediction_number"] for t in tracks} == {0, 1, 2}
+    # the primary's 3 modes, and its observed neighbour (not predicted: NaN) in each mode
+    assert len(tracks) == 3 * 12 * 2 and {t["prediction_number"] for t in tracks} == {0, 1, 2}
     assert tracks[0]["f"] == 90 and tracks[0]["p"] == 1 and tracks[0]["scene_id"] == 0
+    neighbour = [t for t in tracks if t["p"] == 2]
+    assert len(neighbour) == 3 * 12 and all(np.isnan(t["x"]) and np.isnan(t["y"]) for t in neighbour)
 
 
 @pytest.mark.skipif(not (DATA / "trajnetpp-real").is_dir(), reason="../shared/data/trajnetpp-real is absent")

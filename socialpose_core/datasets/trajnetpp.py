@@ -676,69 +676,23 @@ def write_ndjson(scenes: Sequence[Scene], path) -> Path:
     return path
 
 
-def write_predictions(scenes: Sequence[Scene], predictions, path, reference=None) -> Path:
-    """Write predictions in the Trajnet++ prediction format the official evaluator reads.
+def write_predictions(scenes: Sequence[Scene], predictions, path, reference=None, split=None) -> Path:
+    """Write predictions in the Trajnet++ prediction format (``trajnetpp_writer``).
 
     ``predictions``: per scene an array ``[K, T_pred, 2]`` (the primary's K modes, most likely
-    first) or ``[N, K, T_pred, 2]`` (all agents), in the scene's frame. Each scene gives its
-    scene row (``id, p, s, e, fps, tag``) and, per mode ``k``, track rows at the predicted
-    frames with ``prediction_number: k`` and ``scene_id``. Scene ids, frames and pedestrian ids
-    come from ``reference`` (the Trajnet++ file or folder the scenes were read from; neighbours
-    in the reader's order); without it the scenes are numbered in order, frames count from 0
-    at the scene's first step and agents are numbered 0..N-1 (only the primary's rows, which the
-    evaluator scores, are then meaningful ids).
+    first; the observed neighbours are then written as NaN) or ``[N, K, T_pred, 2]`` (all
+    agents), in the scene's frame. Each scene gives its scene row and, per mode ``k``, track rows
+    of the primary and of the neighbours seen while observed at the predicted frames, with
+    ``prediction_number: k`` and ``scene_id``, at full precision. Scene ids, frames and
+    pedestrian ids come from ``reference`` (the Trajnet++ file or folder the scenes were read
+    from, parsed once per file version; ``split`` picks its files); a resampled scene gets the
+    frames of its resampled steps. Without a reference the scenes are numbered in order, frames
+    count from 0 at the scene's first step and agents are numbered 0..N-1. For files the
+    official evaluator scores, see ``trajnetpp_writer.write_evaluator_files``.
     """
-    path = Path(path)
-    refs: dict[str, tuple[dict, list]] = {}
-    if reference is not None:
-        ref = Path(reference)
-        for fpath in (p for fs in layout(ref).values() for p in fs):
-            f = _File(fpath, Problems(True))
-            for _, row, checked in f.scenes:
-                prim = f.by_ped.get(_key(row["p"]), {})
-                grid = sorted(fr for fr in prim if checked["s"] <= fr <= checked["e"])
-                ped_seen = []
-                for fr in grid:
-                    for i in f.by_frame.get(fr, ()):
-                        k = f.peds[i]
-                        if _key(k) != _key(row["p"]) and k not in ped_seen:
-                            ped_seen.append(k)
-                refs[f"{fpath.stem}/{row['id']}"] = (row, [row["p"]] + ped_seen, grid)
-    lines = []
-    for i, (scene, pred) in enumerate(zip(scenes, predictions)):
-        pred = np.asarray(pred, dtype=np.float64)
-        if pred.ndim == 3:
-            pred = pred[None]
-        if pred.ndim != 4 or pred.shape[-1] != 2:
-            raise DataError(f"write_predictions: scene {scene.meta.scene_id}: expected [K, T_pred, 2] or "
-                            f"[N, K, T_pred, 2], got {list(pred.shape)}")
-        proto = scene.meta.protocol
-        obs, t = proto.obs_len, proto.seq_len
-        if scene.meta.scene_id in refs:
-            row, peds, grid = refs[scene.meta.scene_id]
-            step = grid[1] - grid[0] if len(grid) > 1 else 1
-            frames = [grid[0] + step * k for k in range(t)]
-            sid = row["id"]
-            srow = {"id": sid, "p": row["p"], "s": row["s"], "e": row["e"], "fps": row.get("fps", proto.fps),
-                    "tag": row.get("tag", 0)}
-        else:
-            peds = list(range(scene.num_agents))
-            frames = list(range(t))
-            sid = i
-            srow = {"id": sid, "p": 0, "s": 0, "e": t - 1, "fps": proto.fps,
-                    "tag": [int(scene.meta.traj_type), list(scene.meta.traj_subtypes)]}
-        lines.append(json.dumps({"scene": srow}))
-        for k in range(pred.shape[1]):
-            for a in range(min(pred.shape[0], len(peds))):
-                for s in range(pred.shape[2]):
-                    fr = frames[obs + s] if obs + s < len(frames) else frames[-1] + (obs + s - len(frames) + 1)
-                    fr = int(fr) if float(fr).is_integer() else fr
-                    lines.append(json.dumps({"track": {"f": fr, "p": peds[a], "x": round(float(pred[a, k, s, 0]), 2),
-                                                       "y": round(float(pred[a, k, s, 1]), 2),
-                                                       "prediction_number": k, "scene_id": sid}}))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    from socialpose_core.datasets.trajnetpp_writer import write_scene_predictions
+
+    return write_scene_predictions(scenes, predictions, path, reference, split)
 
 
 SPEC = DatasetSpec(
