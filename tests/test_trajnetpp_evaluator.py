@@ -8,6 +8,7 @@ average_l2, final_l2, collision and topk.
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -196,26 +197,29 @@ def test_partial_split_writes_its_ground_truth(tmp_path):
         assert official["n"] == 2 and official["ade"] == pytest.approx(ours["ade"], abs=1e-6)
 
 
-def _wild(tmp_path):
+def _wild(folder):
     rows = [{"scene": {"id": 0, "p": 5, "s": 0, "e": 100, "fps": 2, "tag": [2, []]}}]
     rows += [{"track": {"f": 5 * k, "p": 5, "x": 0.5 * k, "y": 0.0}} for k in range(21)]
-    return _write(tmp_path / "wild" / "w.ndjson", rows)
+    return _write(folder / "w.ndjson", rows)
 
 
-def test_resampled_file_is_refused_for_the_evaluator_and_labelled_at_its_steps(tmp_path):
+def test_resampled_file_is_left_out_for_the_evaluator_and_labelled_at_its_steps(tmp_path):
     rng = np.random.default_rng(4)
     gt = _folder(tmp_path, rng)
-    w = _wild(tmp_path)
-    mixed = trajnetpp.load(str(tmp_path / "wild"), {"fps": "2.5", "val_fraction": "0", "test_fraction": "0"})
-    batch, pred = _predict(mixed.train, rng)
-    with pytest.raises(DataError, match=r"w.ndjson: scene 0 is at 2 fps and was resampled to 2.5 fps.*fps=2"):
-        trajnetpp_writer.write_evaluator_files([(batch, pred)], tmp_path / "pred", w)
-    out = trajnetpp.write_predictions(mixed.train, [np.zeros((1, PRED, 2))], tmp_path / "p.ndjson", reference=w)
+    w = _wild(gt)
+    data = trajnetpp.load(str(gt), {"val_fraction": "0", "test_fraction": "0"})  # 2.5 fps: w is resampled
+    assert data.protocol.fps == 2.5 and len(data.train) == 11
+    summary = trajnetpp_writer.write_evaluator_files([_predict(data.train, rng)], tmp_path / "pred", gt)
+    assert [p.name for p in summary["files"]] == ["a.ndjson", "b.ndjson"] and summary["scenes"] == 10
+    assert re.fullmatch(r"w.ndjson: left out: its scenes are at 2 fps and were resampled to 2.5 fps; .* "
+                        r"--data trajnetpp:\S+w.ndjson --data-opt fps=2", summary["skipped"]["w.ndjson"])
+    wild = [s for s in data.train if s.meta.scene_id == "w/0"]
+    out = trajnetpp.write_predictions(wild, [np.zeros((1, PRED, 2))], tmp_path / "p.ndjson", reference=gt)
     frames = [json.loads(x)["track"]["f"] for x in out.read_text().splitlines() if "track" in x]
     assert frames == [40 + 4 * (k + 1) for k in range(PRED)]  # 2.5 fps on a 2 fps file of step 5: step 4
     native = trajnetpp.load(str(w), {"fps": "2", "val_fraction": "0", "test_fraction": "0"})
-    batch, pred = _predict(native.train, rng)
-    trajnetpp_writer.write_evaluator_files([(batch, pred)], tmp_path / "pred", w)
+    summary = trajnetpp_writer.write_evaluator_files([_predict(native.train, rng)], tmp_path / "pred", w)
+    assert summary["skipped"] == {} and summary["scenes"] == 1
     frames = [json.loads(x)["track"]["f"] for x in (tmp_path / "pred" / "w.ndjson").read_text().splitlines()
               if "track" in x]
     assert frames[:PRED] == [45 + 5 * k for k in range(PRED)]

@@ -184,15 +184,19 @@ def scene_lines(ref: ReferenceScene, traj: np.ndarray, logits: Optional[np.ndarr
     return lines
 
 
-def _check_scene(ref_file: ReferenceFile, ref: ReferenceScene, scene_id: str, n_agents: int, fps: float,
-                 for_evaluator: bool):
-    where = f"{ref_file.path}: scene {ref.row['id']}"
+def _check_scene(ref_file: ReferenceFile, ref: ReferenceScene, scene_id: str, n_agents: int):
     if n_agents != len(ref.agents):
-        raise DataError(f"{where}: {len(ref.agents)} pedestrians in the file, {n_agents} in scene {scene_id}; "
-                        "expected the reference to be the file the scenes were read from")
-    if for_evaluator and abs(fps - ref.fps) > 1e-9:
-        raise DataError(f"{where} is at {ref.fps:g} fps and was resampled to {fps:g} fps; the Trajnet++ evaluator "
-                        f"scores a file at its own rate: predict this file alone with --data-opt fps={ref.fps:g}")
+        raise DataError(f"{ref_file.path}: scene {ref.row['id']}: {len(ref.agents)} pedestrians in the file, "
+                        f"{n_agents} in scene {scene_id}; expected the reference to be the file the scenes were read from")
+
+
+def _resampled(ref_file: ReferenceFile, ref: ReferenceScene, fps: float) -> Optional[str]:
+    """Why the evaluator cannot score this scene's file from these predictions, or None."""
+    if abs(fps - ref.fps) <= 1e-9:
+        return None
+    return (f"{ref_file.path.name}: left out: its scenes are at {ref.fps:g} fps and were resampled to {fps:g} fps; "
+            f"the Trajnet++ evaluator scores a file at its own rate: predict it alone with "
+            f"--data trajnetpp:{ref_file.path} --data-opt fps={ref.fps:g}")
 
 
 def _atomic_write(path: Path, lines: list[str]):
@@ -212,11 +216,14 @@ def write_evaluator_files(pairs: Iterable, out_dir, reference, split: Optional[s
     (``split``: which of its splits). The evaluator scores every scene of a ground-truth file;
     where only some were predicted (a split drawn from train), ``truth_dir`` gets the ground
     truth of those scenes (their scene rows and the track rows of their frames, as in the file).
+    A file whose scenes were resampled to another fps is left out (the evaluator compares frames
+    and would stop at it): ``skipped`` says which and how to predict it at its own rate.
     Returns {"files": [paths], "scenes": count, "partial": {file name: [predicted, in the file]},
-    "truth": [paths]}.
+    "truth": [paths], "skipped": {file name: one line saying why}}.
     """
     refs = reference_scenes(reference, split)
     per_file: dict[Path, tuple[ReferenceFile, dict[int, tuple[ReferenceScene, list[str]]]]] = {}
+    skipped: dict[str, str] = {}
     for batch, prediction in pairs:
         traj = prediction.traj.detach().double().cpu().numpy()
         logits = prediction.mode_logits.detach().double().cpu().numpy()
@@ -228,13 +235,17 @@ def write_evaluator_files(pairs: Iterable, out_dir, reference, split: Optional[s
                                 "the scenes were read from")
             ref_file, ref = refs[meta.scene_id]
             proto = meta.protocol
-            _check_scene(ref_file, ref, meta.scene_id, int(counts[b]), proto.fps, True)
             n = int(counts[b])
+            _check_scene(ref_file, ref, meta.scene_id, n)
+            why = _resampled(ref_file, ref, proto.fps)
+            if why:
+                skipped[ref_file.path.name] = why
+                continue
             lines = scene_lines(ref, traj[b, :n], logits[b, :n], predicted[b, :n], proto.obs_len, proto.pred_len,
                                 proto.fps)
             per_file.setdefault(ref_file.path, (ref_file, {}))[1][ref.index] = (ref, lines)
     out_dir = Path(out_dir)
-    summary = {"files": [], "scenes": 0, "partial": {}, "truth": []}
+    summary = {"files": [], "scenes": 0, "partial": {}, "truth": [], "skipped": skipped}
     for path, (ref_file, scenes) in sorted(per_file.items()):
         chosen = [scenes[i] for i in sorted(scenes)]
         target = out_dir / path.name
@@ -271,7 +282,7 @@ def write_scene_predictions(scenes, predictions, path, reference=None, split=Non
         predicted[:min(n, len(pred))] = True
         if scene.meta.scene_id in refs:
             ref_file, ref = refs[scene.meta.scene_id]
-            _check_scene(ref_file, ref, scene.meta.scene_id, n, proto.fps, False)
+            _check_scene(ref_file, ref, scene.meta.scene_id, n)
         else:
             ref = _numbered(i, scene)
         lines += scene_lines(ref, full, None, predicted, proto.obs_len, proto.pred_len, proto.fps)
