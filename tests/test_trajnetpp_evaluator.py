@@ -270,3 +270,12 @@ def test_topk_needs_three_modes():
     best = top[err[top].mean(-1).argmin()]
     assert float(metrics.topk_ade(pred, batch)[0]) == pytest.approx(float(err[best].mean()), abs=1e-6)
     assert float(metrics.topk_fde(pred, batch)[0]) == pytest.approx(float(err[best, -1]), abs=1e-6)
+
+
+def test_malformed_reference_is_one_error_line(tmp_path):
+    rng = np.random.default_rng(8)
+    gt = _folder(tmp_path, rng)
+    data = trajnetpp.load(str(gt), {"val_fraction": "0", "test_fraction": "0"})
+    bad = _write(tmp_path / "bad" / "a.ndjson", [{"scene": {"id": 0, "p": 1, "s": 0, "e": 200}}, {"track": {"p": 1}}])
+    with pytest.raises(DataError, match=r"bad/a.ndjson:2: expected a Trajnet\+\+ scene row"):
+        trajnetpp.write_predictions(data.train[:1], [np.zeros((1, PRED, 2))], tmp_path / "p.ndjson", reference=bad)

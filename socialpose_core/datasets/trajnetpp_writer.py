@@ -72,13 +72,16 @@ class ReferenceFile:
                 continue
             try:
                 obj = json.loads(line)
-            except ValueError:
-                raise DataError(f"{path}:{lineno}: not valid JSON; expected a Trajnet++ scene or track row") from None
-            if "scene" in obj:
-                scene_rows.append((obj["scene"], line))
-            elif "track" in obj:
-                t = obj["track"]
-                by_frame.setdefault(float(t["f"]), []).append((t["p"], line))
+                if "scene" in obj:
+                    row = obj["scene"]
+                    float(row["s"]), float(row["e"]), row["id"], row["p"]
+                    scene_rows.append((row, line))
+                elif "track" in obj:
+                    t = obj["track"]
+                    by_frame.setdefault(float(t["f"]), []).append((t["p"], line))
+            except (ValueError, KeyError, TypeError):
+                raise DataError(f"{path}:{lineno}: expected a Trajnet++ scene row (id, p, s, e) or track row (f, p, x, y)"
+                                "; read the file with the trajnetpp reader to see what is wrong") from None
         self.by_frame = by_frame
         self.frames = sorted(by_frame)
         self.scenes = [self._scene(i, row, line) for i, (row, line) in enumerate(scene_rows)]
