@@ -279,3 +279,27 @@ def test_malformed_reference_is_one_error_line(tmp_path):
     bad = _write(tmp_path / "bad" / "a.ndjson", [{"scene": {"id": 0, "p": 1, "s": 0, "e": 200}}, {"track": {"p": 1}}])
     with pytest.raises(DataError, match=r"bad/a.ndjson:2: expected a Trajnet\+\+ scene row"):
         trajnetpp.write_predictions(data.train[:1], [np.zeros((1, PRED, 2))], tmp_path / "p.ndjson", reference=bad)
+
+
+@pytest.mark.skipif(not (DATA / "trajnetpp-real").is_dir(), reason="../shared/data/trajnetpp-real is absent")
+@pytest.mark.parametrize("shift", [0.0, 3.0])
+def test_real_collision_test_file_gives_our_col_i(tmp_path, shift):
+    """collision_test.ndjson (observed steps only, in test_private too) is the evaluator's
+    collision test: its ``collision_test`` fails a model whose primary's prediction meets the first
+    neighbour's."""
+    tools = _tools()
+    root = DATA / "trajnetpp-real" / "collision_test"
+    data = trajnetpp.load(str(root), {})
+    batch = collate(data.test)
+    last = batch.obs_traj_original()[:, :, -1:]  # both walk on as they came, one shifted aside
+    step = last - batch.obs_traj_original()[:, :, -2:-1]
+    traj = last + step * torch.arange(1, PRED + 1, dtype=torch.float32)[None, None, :, None]
+    traj[:, 1:, :, 0] += shift
+    pred = Prediction(traj=traj[:, :, None], mode_logits=torch.zeros(1, batch.N, 1), pred_valid=batch.agent_valid,
+                      frame="original")
+    summary = trajnetpp_writer.write_evaluator_files([(batch, pred)], tmp_path / "pred", root, split="test")
+    assert [p.name for p in summary["files"]] == ["collision_test.ndjson"]
+    (paths,) = [s for _, s in tools.Reader(str(summary["files"][0]), scene_type="paths").scenes()]
+    assert [r.frame for r in paths[0]] == list(range(10, 22)) and len(paths) == 2
+    failed = tools.metrics.collision(paths[0], paths[1], n_predictions=PRED)
+    assert failed == bool(metrics.col_i(pred, batch)[0]) == (shift == 0.0)
