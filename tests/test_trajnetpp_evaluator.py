@@ -303,3 +303,48 @@ def test_real_collision_test_file_gives_our_col_i(tmp_path, shift):
     assert [r.frame for r in paths[0]] == list(range(10, 22)) and len(paths) == 2
     failed = tools.metrics.collision(paths[0], paths[1], n_predictions=PRED)
     assert failed == bool(metrics.col_i(pred, batch)[0]) == (shift == 0.0)
+
+
+def _oracle_type(tools, paths):
+    """trajnetplusplusdataset's get_type (default thresholds) from trajnetplusplustools' pieces."""
+    from trajnetplusplustools.interactions import check_interaction, get_interaction_type, group
+    from trajnetplusplustools.kalman import predict as kalman_predict
+
+    xy = tools.Reader.paths_to_xy(paths)
+    p = paths[0]
+    if math.hypot(p[0].x - p[-1].x, p[0].y - p[-1].y) < 1.0:
+        return 1, []
+    kalman, _ = kalman_predict(paths, OBS, PRED)[0]
+    if tools.metrics.final_l2(p, kalman) < 0.5:
+        return 2, []
+    if np.any(check_interaction(xy, pos_range=15, dist_thresh=5, obs_len=OBS)) or np.any(group(xy, 0.8, 0.2, OBS)):
+        return 3, sorted(get_interaction_type(xy, 15, 5, OBS))
+    return 4, []
+
+
+@pytest.mark.skipif(not (DATA / "trajnetpp-real").is_dir(), reason="../shared/data/trajnetpp-real is absent")
+def test_categorisation_agrees_with_trajnetplusplustools():
+    import warnings
+
+    from socialpose_core.datasets.tracks import categorise_trajectory
+
+    tools = _tools()
+    pytest.importorskip("pykalman", reason="pykalman (trajnetplusplustools' Kalman) is not installed")
+    f = DATA / "trajnetpp-real" / "trajdata" / "train" / "biwi_hotel.ndjson"
+    ours = {s.meta.scene_id: s for s in trajnetpp.load(str(f), {"val_fraction": "0", "test_fraction": "0"}).train}
+    np.random.seed(0)  # the oracle's Kalman averages random samples
+    same = same_sub = both_interacting = total = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for k, (sid, paths) in enumerate(tools.Reader(str(f), scene_type="paths").scenes()):
+            if k % 3:
+                continue
+            scene = ours[f"biwi_hotel/{sid}"]
+            o = _oracle_type(tools, paths)
+            m = categorise_trajectory(scene.traj, scene.valid, OBS)
+            total += 1
+            same += m[0] == o[0]
+            if m[0] == o[0] == 3:
+                both_interacting += 1
+                same_sub += sorted(m[1]) == o[1]
+    assert total == 77 and same / total >= 0.95 and same_sub / both_interacting >= 0.95
