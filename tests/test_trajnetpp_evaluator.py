@@ -5,6 +5,7 @@ package index; ``_official`` scores a file pair as it does, with trajnetplusplus
 average_l2, final_l2, collision and topk.
 """
 
+import importlib.util
 import json
 import math
 import os
@@ -191,7 +192,7 @@ def test_partial_split_writes_its_ground_truth(tmp_path):
     assert summary["partial"] == {"a.ndjson": [2, 6]} and summary["scenes"] == 2
     truth = [json.loads(x) for x in (tmp_path / "truth" / "a.ndjson").read_text().splitlines()]
     assert [r["scene"]["id"] for r in truth if "scene" in r] == [1, 4]
-    if _tools():
+    if importlib.util.find_spec("trajnetplusplustools"):
         official = _official(tmp_path / "truth" / "a.ndjson", tmp_path / "pred" / "a.ndjson")
         ours = _ours(batch, pred)
         assert official["n"] == 2 and official["ade"] == pytest.approx(ours["ade"], abs=1e-6)
