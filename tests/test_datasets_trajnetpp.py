@@ -275,3 +275,15 @@ def test_bad_options_are_one_line_even_with_a_cache(tmp_path, options, message):
     trajnetpp.load(str(f), {"val_fraction": "0.5", "test_fraction": "0.2"})  # a cache entry exists
     with pytest.raises(DataError, match="--data-opt " + message):
         trajnetpp.load(str(f), {"val_fraction": "0.5", "test_fraction": "0.2", **options})
+
+
+def test_resampled_files_are_named_in_the_description(tmp_path):
+    rows = lambda fps, step: [{"scene": {"id": 0, "p": 1, "s": 0, "e": 20 * step, "fps": fps}}] + [  # noqa: E731
+        {"track": {"f": k * step, "p": 1, "x": 0.4 * k, "y": 0.0}} for k in range(21)]
+    _write(tmp_path / "d" / "a.ndjson", rows(2.5, 10))
+    _write(tmp_path / "d" / "b.ndjson", rows(2.5, 10))
+    _write(tmp_path / "d" / "wild.ndjson", rows(2, 5))
+    d = trajnetpp.load(str(tmp_path / "d"), {"val_fraction": "0", "test_fraction": "0"})
+    assert d.protocol.fps == 2.5 and "resampled to 2.5 fps: wild (2 fps)" in d.description
+    alone = trajnetpp.load(str(tmp_path / "d" / "wild.ndjson"), {"val_fraction": "0", "test_fraction": "0"})
+    assert alone.protocol.fps == 2.0 and "resampled to" not in alone.description

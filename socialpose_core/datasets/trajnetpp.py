@@ -608,12 +608,19 @@ def load(path, options: dict) -> Dataset:
         test = scenes.get("test") if "test" not in drawn else [train[i] for i in it]
         train = [train[i] for i in itr]
         warning = reader.problems.report("trajnetpp")
+        resampled = sorted({(info["stem"], info["fps"]) for rs in raw.values() for _, info in rs
+                            if abs(info["fps"] - fps) > 1e-9})
+        note = ""
+        if resampled:
+            files_fps = ", ".join(f"{stem} ({src:g} fps)" for stem, src in resampled)
+            note = (f"; resampled to {fps:g} fps: {files_fps} (Trajnet++ scores a file at its own rate: "
+                    "load it alone with fps= set to it)")
         if not (train or val or test):
             why = f" ({warning})" if warning else ""
             raise DataError(f"{root}: no scene in {len(all_files(files))} file(s){why}; expected scene rows whose primary "
                             f"has the {reader.obs} + {reader.pred} steps of the protocol")
         return Dataset(name="trajnetpp", protocol=Protocol(reader.obs, reader.pred, fps), train=train, val=val,
-                       test=test, description=with_warning(f"Trajnet++ ndjson from {root}", warning))
+                       test=test, description=with_warning(f"Trajnet++ ndjson from {root}{note}", warning))
 
     return cached_load("trajnetpp", files, options, loader)
 
