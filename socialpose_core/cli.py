@@ -4,14 +4,17 @@ so `socialpose --help` stays fast; a user mistake prints one line and exits with
 from __future__ import annotations
 
 import contextlib
+import functools
+import inspect
 import json
 import os
 import sys
-import warnings
 from pathlib import Path
 from typing import List, Optional
 
 import typer
+
+from socialpose_core.cli_support import DATA, DATA_OPT, DEVICE, PRECISION, SEED, data_options, runtime, user_errors
 
 app = typer.Typer(
     name="socialpose",
@@ -26,41 +29,6 @@ datasets_app = typer.Typer(help="List, inspect and convert datasets.", no_args_i
 app.add_typer(datasets_app, name="datasets")
 
 DEFAULT_BACKBONE = "vanilla_lstm"
-
-
-def _user_error_types():
-    from socialpose_core.datasets import DataError
-    from socialpose_core.engine.checkpoint import CheckpointError
-    from socialpose_core.engine.config import ConfigError
-    from socialpose_core.engine.distributed import DistributedError
-    from socialpose_core.engine.trainer import TrainingError
-    from socialpose_core.plugins import PluginError
-    from socialpose_core.scene import SceneError
-
-    return (DataError, CheckpointError, ConfigError, DistributedError, TrainingError, PluginError, SceneError,
-            FileNotFoundError)
-
-
-def _warning_line(message, category, filename, lineno, file=None, line=None):
-    print(f"warning: {message}", file=sys.stderr if file is None else file)
-
-
-@contextlib.contextmanager
-def user_errors():
-    """Known mistakes and bad input become one line on stderr and exit status 2; a warning
-    (e.g. a damaged checkpoint skipped under --resume) is one line too."""
-    try:
-        with warnings.catch_warnings():
-            warnings.showwarning = _warning_line
-            yield
-    except KeyboardInterrupt:
-        typer.echo("interrupted; resume with --resume", err=True)
-        raise typer.Exit(130)
-    except Exception as exc:
-        if isinstance(exc, _user_error_types()):
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(2)
-        raise
 
 
 def _console():
@@ -93,25 +61,6 @@ def _progress_factory(console):
         return update
 
     return for_model
-
-
-def _overrides(pose_encoder, fusion, joints, epochs, max_steps, lr, batch_size, seed, checkpoint_every=None):
-    from socialpose_core.engine.config import ConfigError
-    from socialpose_core.pose_encoder import POSE_ENCODER_KINDS
-
-    if checkpoint_every is not None and checkpoint_every < 1:
-        raise ConfigError(f"--checkpoint-every {checkpoint_every}: expected a number of steps >= 1")
-    out = {"epochs": epochs, "max_steps": max_steps, "lr": lr, "batch_size": batch_size, "seed": seed,
-           "checkpoint_every": checkpoint_every}
-    if pose_encoder:
-        if pose_encoder not in POSE_ENCODER_KINDS:
-            raise ConfigError(f"--pose-encoder {pose_encoder!r}: expected one of {', '.join(POSE_ENCODER_KINDS)}")
-        out["pose_encoder"] = {"kind": pose_encoder}
-    if fusion:
-        out["fusion"] = fusion
-    if joints:
-        out["joints"] = [j.strip() for j in joints.split(",") if j.strip()]
-    return out
 
 
 def _child_argv(ctx) -> list[str]:
@@ -147,26 +96,16 @@ def _launched(ctx, nproc: int) -> bool:
 
 
 @contextlib.contextmanager
-def _process_group(runtime=None):
+def _process_group(active=None):
     """Join torchrun's (or --nproc's) process group for the command, when there is one (nccl when
-    the runtime computes on CUDA, gloo on the CPU)."""
+    the active runtime computes on CUDA, gloo on the CPU)."""
     from socialpose_core.engine import distributed
 
-    distributed.init_from_env(None if runtime is None else runtime.device.type)
+    distributed.init_from_env(None if active is None else active.device.type)
     try:
         yield distributed.is_main()
     finally:
         distributed.shutdown()
-
-
-@contextlib.contextmanager
-def _runtime(device, precision):
-    """The command computes on --device at --precision (engine/device.py); a device this machine
-    lacks is a user error (one line, exit 2)."""
-    from socialpose_core.engine import device as devices
-
-    with devices.use(devices.make_runtime(device, precision)) as runtime:
-        yield runtime
 
 
 def _check_pose(pose):
@@ -192,192 +131,187 @@ def _print_table(console, result):
     console.print(f"run folder: {result.folder}")
 
 
-_PLUGIN = typer.Option(DEFAULT_BACKBONE, "--plugin", "--backbone", help="backbone name (or a plugin with one backbone)")
-_POSE = typer.Option("3d", "--pose", help="none, 2d or 3d")
-_DATA = typer.Option("synthetic", "--data", help="NAME[:PATH] of a registered dataset (see `socialpose datasets`)")
-_DATA_OPT = typer.Option(None, "--data-opt", help="dataset option key=value (repeatable)")
-_BUDGET = typer.Option("small", "--budget", help="smoke (seconds), tiny (~1 min), small (minutes), paper")
-_NPROC = typer.Option(1, "--nproc", help="data-parallel processes on this machine (torch.distributed); "
-                      "under torchrun leave it at 1")
-_DEVICE = typer.Option("auto", "--device", help="auto (CUDA when available), cpu, cuda or cuda:N")
-_PRECISION = typer.Option("32", "--precision", help="32, bf16 (autocast; CPU or CUDA) or fp16 (CUDA, with a "
-                          "gradient scaler); the loss and the weights stay float32")
-_CHECKPOINT_EVERY = typer.Option(None, "--checkpoint-every", help="optimiser steps between rolling checkpoints "
-                                 "(also at each epoch's end; default 200)")
+# -- run and train: one option list ----------------------------------------------------------------
+
+_RESUME_HELP = ("continue the run in --name (without --name: the run of these options that wrote last, e.g. a "
+                "killed -2 run) from its last intact checkpoint")
+
+# (parameter, type, typer option) of every option run and train share, in --help order. --pose's
+# default differs (run compares with a 3D-pose model, train trains one model); only train has --init-from.
+TRAINING_OPTIONS = (
+    ("plugin", str, typer.Option(DEFAULT_BACKBONE, "--plugin", "--backbone",
+                                 help="backbone name (or a plugin with one backbone)")),
+    ("pose", str, None),
+    ("data", str, DATA),
+    ("data_opt", Optional[List[str]], DATA_OPT),
+    ("budget", str, typer.Option("small", "--budget", help="smoke (seconds), tiny (~1 min), small (minutes), paper")),
+    ("name", Optional[str], typer.Option(None, help="run folder name under --out (default: from the options)")),
+    ("out", Path, typer.Option(Path("runs"), help="where run folders go")),
+    ("seed", int, SEED),
+    ("epochs", Optional[int], typer.Option(None, help="override the backbone's epochs")),
+    ("max_steps", Optional[int], typer.Option(None, help="override the budget's optimiser-step cap")),
+    ("lr", Optional[float], typer.Option(None, help="override the learning rate")),
+    ("batch_size", Optional[int], typer.Option(None, help="override the batch size")),
+    ("pose_encoder", Optional[str], typer.Option(None, help="transformer (default), joint_token or lstm")),
+    ("fusion", Optional[str], typer.Option(None, help="concat (default) or another registered fusion")),
+    ("joints", Optional[str], typer.Option(None, help="a joint subset name (e.g. arms_legs) or joint names, "
+                                                      "comma-separated")),
+    ("resume", bool, typer.Option(False, help=_RESUME_HELP)),
+    ("init_from", Optional[Path], typer.Option(None, help="a trajectory-only checkpoint of the same backbone to "
+                                                          "start a pose model from")),
+    ("checkpoint_every", Optional[int], typer.Option(None, "--checkpoint-every", help="optimiser steps between "
+                                                     "rolling checkpoints (also at each epoch's end; default 200)")),
+    ("nproc", int, typer.Option(1, "--nproc", help="data-parallel processes on this machine (torch.distributed); "
+                                "under torchrun leave it at 1")),
+    ("device", str, DEVICE),
+    ("precision", str, PRECISION),
+)
 
 
-_NAME = typer.Option(None, help="run folder name under --out (default: from the options)")
-_OUT = typer.Option(Path("runs"), help="where run folders go")
-_SEED = typer.Option(0, help="seed of data sampling, initialisation and shuffling")
-_EPOCHS = typer.Option(None, help="override the backbone's epochs")
-_MAX_STEPS = typer.Option(None, help="override the budget's optimiser-step cap")
-_LR = typer.Option(None, help="override the learning rate")
-_BATCH_SIZE = typer.Option(None, help="override the batch size")
-_POSE_ENCODER = typer.Option(None, help="transformer (default), joint_token or lstm")
-_FUSION = typer.Option(None, help="concat (default) or another registered fusion")
-_JOINTS = typer.Option(None, help="a joint subset name (e.g. arms_legs) or joint names, comma-separated")
-_RESUME = typer.Option(False, help="continue the run in --name (without --name: the run of these options that "
-                                   "wrote last, e.g. a killed -2 run) from its last intact checkpoint")
+def _with_options(table, skip: tuple = (), **replace):
+    """Make ``func(ctx, options)`` a command taking the options of ``table`` ((parameter, type,
+    typer option) rows, in --help order) less ``skip``, ``replace[parameter]`` standing for the row's
+    option where the commands differ; ``options`` is a dict by parameter name, and known mistakes
+    in the command are one line (user_errors)."""
+    params = [inspect.Parameter("ctx", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=typer.Context)]
+    params += [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=kind,
+                                 default=replace.get(name, option))
+               for name, kind, option in table if name not in skip]
+
+    def decorate(func):
+        @functools.wraps(func)
+        def command(ctx: typer.Context, **options):
+            with user_errors():
+                return func(ctx, options)
+
+        command.__signature__ = inspect.Signature(params)
+        return command
+
+    return decorate
 
 
-def _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides, device="auto",
-                      precision="32", **kwargs):
+def _overrides(options: dict) -> dict:
+    """The TrainConfig overrides the options name (None where not given)."""
+    from socialpose_core.engine.config import ConfigError
+    from socialpose_core.pose_encoder import POSE_ENCODER_KINDS
+
+    every = options.get("checkpoint_every")
+    if every is not None and every < 1:
+        raise ConfigError(f"--checkpoint-every {every}: expected a number of steps >= 1")
+    out = {key: options.get(key) for key in ("epochs", "max_steps", "lr", "batch_size", "seed", "checkpoint_every")}
+    kind = options.get("pose_encoder")
+    if kind:
+        if kind not in POSE_ENCODER_KINDS:
+            raise ConfigError(f"--pose-encoder {kind!r}: expected one of {', '.join(POSE_ENCODER_KINDS)}")
+        out["pose_encoder"] = {"kind": kind}
+    if options.get("fusion"):
+        out["fusion"] = options["fusion"]
+    if options.get("joints"):
+        out["joints"] = [j.strip() for j in options["joints"].split(",") if j.strip()]
+    return out
+
+
+def _train_and_report(ctx, options: dict, **kwargs):
     """What run and train share: the checks, the --nproc launch, compare() and the results table."""
-    from socialpose_core.datasets import parse_options
     from socialpose_core.engine import device as devices
     from socialpose_core.engine.run import compare
 
-    _check_pose(pose)
+    _check_pose(options["pose"])
+    overrides = _overrides(options)
+    device, precision = options["device"], options["precision"]
     devices.make_runtime(device, precision)  # a device this machine lacks fails here, before any rank starts
-    if _launched(ctx, nproc):
+    if _launched(ctx, options["nproc"]):
         return
+    if options.get("init_from"):
+        kwargs["init_from"] = str(options["init_from"])
     console = _console()
-    with _runtime(device, precision) as runtime, _process_group(runtime) as main:
-        result = compare(plugin, pose=pose, data=data, data_options=parse_options(data_opt), budget=budget, name=name,
-                         root=out, resume=resume, say=console.print, progress=_progress_factory(console),
-                         **kwargs, **overrides)
+    with runtime(device, precision) as active, _process_group(active) as main:
+        result = compare(options["plugin"], pose=options["pose"], data=options["data"],
+                         data_options=data_options(options["data_opt"]), budget=options["budget"],
+                         name=options["name"], root=options["out"], resume=options["resume"], say=console.print,
+                         progress=_progress_factory(console), **kwargs, **overrides)
         if main:
             _print_table(console, result)
 
 
 @app.command()
-def run(
-    ctx: typer.Context,
-    plugin: str = _PLUGIN,
-    pose: str = _POSE,
-    data: str = _DATA,
-    data_opt: Optional[List[str]] = _DATA_OPT,
-    budget: str = _BUDGET,
-    name: Optional[str] = _NAME,
-    out: Path = _OUT,
-    seed: int = _SEED,
-    epochs: Optional[int] = _EPOCHS,
-    max_steps: Optional[int] = _MAX_STEPS,
-    lr: Optional[float] = _LR,
-    batch_size: Optional[int] = _BATCH_SIZE,
-    pose_encoder: Optional[str] = _POSE_ENCODER,
-    fusion: Optional[str] = _FUSION,
-    joints: Optional[str] = _JOINTS,
-    resume: bool = _RESUME,
-    checkpoint_every: Optional[int] = _CHECKPOINT_EVERY,
-    nproc: int = _NPROC,
-    device: str = _DEVICE,
-    precision: str = _PRECISION,
-):
+@_with_options(TRAINING_OPTIONS, skip=("init_from",), pose=typer.Option("3d", "--pose", help="none, 2d or 3d"))
+def run(ctx, options):
     """Train a backbone with pose and without, test both on the same scenes and print the gain."""
-    with user_errors():
-        overrides = _overrides(pose_encoder, fusion, joints, epochs, max_steps, lr, batch_size, seed, checkpoint_every)
-        _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides,
-                          device=device, precision=precision)
+    _train_and_report(ctx, options)
 
 
 @app.command()
-def train(
-    ctx: typer.Context,
-    plugin: str = _PLUGIN,
-    pose: str = typer.Option("none", "--pose", help="none, 2d or 3d"),
-    data: str = _DATA,
-    data_opt: Optional[List[str]] = _DATA_OPT,
-    budget: str = _BUDGET,
-    name: Optional[str] = _NAME,
-    out: Path = _OUT,
-    seed: int = _SEED,
-    epochs: Optional[int] = _EPOCHS,
-    max_steps: Optional[int] = _MAX_STEPS,
-    lr: Optional[float] = _LR,
-    batch_size: Optional[int] = _BATCH_SIZE,
-    pose_encoder: Optional[str] = _POSE_ENCODER,
-    fusion: Optional[str] = _FUSION,
-    joints: Optional[str] = _JOINTS,
-    resume: bool = _RESUME,
-    init_from: Optional[Path] = typer.Option(None, help="a trajectory-only checkpoint of the same backbone to start a pose model from"),
-    checkpoint_every: Optional[int] = _CHECKPOINT_EVERY,
-    nproc: int = _NPROC,
-    device: str = _DEVICE,
-    precision: str = _PRECISION,
-):
+@_with_options(TRAINING_OPTIONS, pose=typer.Option("none", "--pose", help="none, 2d or 3d"))
+def train(ctx, options):
     """Train one model (no trajectory-only comparison) and evaluate it on the test split.
 
     With --nproc N (or under torchrun) the global batch is split over N data-parallel processes;
     the result equals the single-process run's.
     """
-    with user_errors():
-        overrides = _overrides(pose_encoder, fusion, joints, epochs, max_steps, lr, batch_size, seed, checkpoint_every)
-        _train_and_report(ctx, nproc, plugin, pose, data, data_opt, budget, name, out, resume, overrides,
-                          baseline=False, init_from=str(init_from) if init_from else None, device=device,
-                          precision=precision)
+    _train_and_report(ctx, options, baseline=False)
 
 
-def _load_checkpoint(path):
+# -- checkpoints: evaluate and predict -------------------------------------------------------------
+
+def _model_and_scenes(options: dict, device):
+    """The model of --checkpoint on ``device`` and the scenes of --split (of its own data unless
+    --data names other data), its layout resolved against them."""
+    import attrs
+
     from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
-
-    ck = Checkpoint(resolve_checkpoint_path(path))
-    config, model = ck.build_model()
-    return ck, config, model
-
-
-def _scenes_for(config, data, data_opt, split):
-    from socialpose_core.datasets import parse_options
     from socialpose_core.engine.config import ConfigError
     from socialpose_core.engine.run import load_data
     from socialpose_core.engine.trainer import resolve_layout, split_scenes
 
+    config, model = Checkpoint(resolve_checkpoint_path(options["checkpoint"])).build_model()
+    split = options["split"]
     if split not in ("train", "val", "test"):
         raise ConfigError(f"--split {split!r}: expected train, val or test")
-    if data:
-        import attrs
-
-        config = attrs.evolve(config, data=data, data_options=parse_options(data_opt))
-    dataset = load_data(config.data, config.data_options)
-    scenes = split_scenes(config, dataset)[split]
+    if options["data"]:
+        config = attrs.evolve(config, data=options["data"], data_options=data_options(options["data_opt"]))
+    scenes = split_scenes(config, load_data(config.data, config.data_options))[split]
     resolve_layout(config, scenes)
-    return config, scenes
+    return config, model.to(device), scenes
+
+
+CHECKPOINT_OPTIONS = (
+    ("checkpoint", Path, typer.Option(..., help="a checkpoint file, or a model folder (its best checkpoint)")),
+    ("data", Optional[str], typer.Option(None, "--data", help="NAME[:PATH] of other data (default: the "
+                                                              "checkpoint's)")),
+    ("data_opt", Optional[List[str]], DATA_OPT),
+    ("split", str, typer.Option("test", help="train, val or test")),
+    ("out", Optional[Path], None),
+    ("device", str, DEVICE),
+    ("precision", str, PRECISION),
+)
 
 
 @app.command()
-def evaluate(
-    checkpoint: Path = typer.Option(..., help="a checkpoint file, or a model folder (its best checkpoint)"),
-    data: Optional[str] = typer.Option(None, help="evaluate on other data (default: the checkpoint's)"),
-    data_opt: Optional[List[str]] = _DATA_OPT,
-    split: str = typer.Option("test", help="train, val or test"),
-    out: Optional[Path] = typer.Option(None, help="write the metrics as JSON here"),
-    device: str = _DEVICE,
-    precision: str = _PRECISION,
-):
+@_with_options(CHECKPOINT_OPTIONS, out=typer.Option(None, help="write the metrics as JSON here"))
+def evaluate(ctx, options):
     """Evaluate a checkpoint; with its own data and split this reproduces the run's metrics.json."""
-    with user_errors(), _runtime(device, precision) as runtime:
+    with runtime(options["device"], options["precision"]) as active:
         from socialpose_core.engine.evaluate import evaluate as run_evaluation
 
-        ck, config, model = _load_checkpoint(checkpoint)
-        model = model.to(runtime.device)
-        config, scenes = _scenes_for(config, data, data_opt, split)
-        metrics = run_evaluation(model, config, scenes)
-        text = json.dumps(metrics, indent=2, sort_keys=True)
-        if out:
-            out.write_text(text)
+        config, model, scenes = _model_and_scenes(options, active.device)
+        text = json.dumps(run_evaluation(model, config, scenes), indent=2, sort_keys=True)
+        if options["out"]:
+            options["out"].write_text(text)
         typer.echo(text)
 
 
 @app.command()
-def predict(
-    checkpoint: Path = typer.Option(..., help="a checkpoint file or model folder"),
-    data: Optional[str] = typer.Option(None, help="NAME[:PATH] (default: the checkpoint's data)"),
-    data_opt: Optional[List[str]] = _DATA_OPT,
-    split: str = typer.Option("test", help="train, val or test"),
-    out: Path = typer.Option(Path("predictions.ndjson"), help="one JSON object per scene"),
-    device: str = _DEVICE,
-    precision: str = _PRECISION,
-):
+@_with_options(CHECKPOINT_OPTIONS, out=typer.Option(Path("predictions.ndjson"), help="one JSON object per scene"))
+def predict(ctx, options):
     """Write predictions (original frame, every predicted agent, every mode with its probability)."""
-    with user_errors(), _runtime(device, precision) as runtime:
+    with runtime(options["device"], options["precision"]) as active:
         import torch
 
         from socialpose_core.engine.evaluate import predict_batches
 
-        _, config, model = _load_checkpoint(checkpoint)
-        model = model.to(runtime.device)
-        config, scenes = _scenes_for(config, data, data_opt, split)
-        count = 0
+        config, model, scenes = _model_and_scenes(options, active.device)
+        count, out = 0, options["out"]
         with open(out, "w") as f:
             for batch, pred in predict_batches(model, config, scenes):
                 probs = torch.softmax(pred.mode_logits, -1).cpu()  # one copy per batch, not one per agent
@@ -392,9 +326,11 @@ def predict(
         typer.echo(f"wrote {count} scenes to {out}")
 
 
+# -- listings ---------------------------------------------------------------------------------------
+
 @app.command()
 def plugins():
-    """List each plugin: distribution, version, backbones, datasets, metrics, hooks and load errors."""
+    """List each plugin: distribution, version, backbones, datasets, metrics, commands, hooks and load errors."""
     from socialpose_core.plugins import get_manager
 
     manager = get_manager()
@@ -403,7 +339,7 @@ def plugins():
         dist = f"{info.distribution} {info.version}".strip() or "registered in-process"
         typer.echo(f"{info.name}  ({dist})")
         for label, values in (("backbones", info.backbones), ("datasets", info.datasets),
-                              ("metrics", info.metrics), ("hooks", info.hooks)):
+                              ("metrics", info.metrics), ("commands", info.commands), ("hooks", info.hooks)):
             if values:
                 typer.echo(f"  {label}: {', '.join(values)}")
         if info.error:
@@ -429,12 +365,12 @@ def datasets(ctx: typer.Context):
 @datasets_app.command("show")
 def datasets_show(
     spec: str = typer.Argument(..., help="NAME[:PATH]"),
-    data_opt: Optional[List[str]] = _DATA_OPT,
+    data_opt: Optional[List[str]] = DATA_OPT,
     png: Optional[Path] = typer.Option(None, help="draw a few scenes to this PNG"),
 ):
     """Counts of a dataset (scenes, agents, frames, joints, types, classes) and a few scenes drawn."""
     with user_errors():
-        from socialpose_core.datasets import DataError, parse_options
+        from socialpose_core.datasets import DataError
         from socialpose_core.engine.run import load_data
 
         try:
@@ -442,7 +378,7 @@ def datasets_show(
         except ImportError:
             raise DataError("`datasets show` needs socialpose_core.datasets.tools, which is missing") from None
 
-        dataset = load_data(spec, parse_options(data_opt))
+        dataset = load_data(spec, data_options(data_opt))
         typer.echo(json.dumps(summarise(dataset), indent=2))
         if png:
             draw_scenes(dataset, png)
@@ -453,31 +389,29 @@ def datasets_show(
 def datasets_convert(
     src: str = typer.Argument(..., help="NAME[:PATH] of any readable dataset"),
     dest: Path = typer.Argument(..., help="output folder (train/ val/ test/ ndjson files)"),
-    data_opt: Optional[List[str]] = _DATA_OPT,
+    data_opt: Optional[List[str]] = DATA_OPT,
 ):
     """Write any readable dataset as pose-extended Trajnet++ ndjson."""
     with user_errors():
-        from socialpose_core.datasets import DataError, parse_options
+        from socialpose_core.datasets import DataError
 
         try:
             from socialpose_core.datasets.tools import convert
         except ImportError:
             raise DataError("conversion needs the trajnetpp reader, which is not installed") from None
-        convert(src, parse_options(data_opt), dest)
+        convert(src, data_options(data_opt), dest)
         typer.echo(f"wrote {dest}")
 
 
-def _register_builtin_commands():
-    """Commands whose modules import nothing heavy at load time (checked by tests/test_cli.py)."""
-    from socialpose_core.experiments.command import experiment
-    from socialpose_core.navigation.command import navigate
-
-    app.command("experiment")(experiment)
-    app.command("navigate")(navigate)
+def _command_names(typer_app) -> set[str]:
+    return ({c.name or c.callback.__name__ for c in typer_app.registered_commands}
+            | {g.name for g in typer_app.registered_groups})
 
 
-def _register_plugin_commands():
-    """Plugins add commands through register_commands; a failing one is reported, not fatal."""
+def register_plugin_commands(typer_app=app):
+    """Every command comes through register_commands, the project's own (experiment, navigate)
+    as any other plugin's; what each adds is recorded for `socialpose plugins`, and a failing
+    one is reported there, not fatal."""
     from socialpose_core.plugins import get_manager
 
     manager = get_manager()
@@ -486,10 +420,12 @@ def _register_plugin_commands():
         impl = getattr(plugin, "register_commands", None) if plugin is not None else None
         if impl is None:
             continue
+        before = _command_names(typer_app)
         try:
-            impl(app=app)
+            impl(app=typer_app)
         except Exception as exc:
             manager.plugins[name].error = f"register_commands: {type(exc).__name__}: {exc}"
+        manager.plugins[name].commands = sorted(_command_names(typer_app) - before)
 
 
 def main():
@@ -497,8 +433,7 @@ def main():
     # 2-core machine two spinning threads make training several times slower, not faster.
     # Set before torch is imported (lazily, inside the commands); --nproc children inherit it.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _register_builtin_commands()
-    _register_plugin_commands()
+    register_plugin_commands()
     app()
 
 

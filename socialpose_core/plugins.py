@@ -32,6 +32,7 @@ class PluginInfo:
     backbones: list[str] = attrs.field(factory=list)
     datasets: list[str] = attrs.field(factory=list)
     metrics: list[str] = attrs.field(factory=list)
+    commands: list[str] = attrs.field(factory=list)  # CLI commands its register_commands added
     hooks: list[str] = attrs.field(factory=list)
     error: Optional[str] = None
     traceback: str = ""

@@ -6,6 +6,7 @@ import time
 
 import pytest
 
+from installed_apps import dist_info_folder, env_with
 from socialpose_core.testing import assert_close_metrics
 
 SMOKE_DATA = ["--data-opt", "train=48", "--data-opt", "val=16", "--data-opt", "test=16"]
@@ -16,12 +17,15 @@ def socialpose(*args, cwd=None):
                           cwd=cwd, timeout=600)
 
 
-def test_help_is_fast_and_imports_no_torch():
+def test_help_is_fast_and_imports_no_torch(tmp_path):
+    # with every entry point pyproject.toml declares, the applications' commands included
+    env = env_with(dist_info_folder(tmp_path))
     start = time.perf_counter()
     out = subprocess.run([sys.executable, "-X", "importtime", "-m", "socialpose_core.cli", "--help"],
-                         capture_output=True, text=True)
+                         capture_output=True, text=True, env=env)
     elapsed = time.perf_counter() - start
     assert out.returncode == 0 and "run" in out.stdout and "plugins" in out.stdout
+    assert "experiment" in out.stdout and "navigate" in out.stdout
     imported = {line.split("|")[-1].strip() for line in out.stderr.splitlines() if "|" in line}
     assert "torch" not in imported and "numpy" not in imported
     assert elapsed < 3.0  # generous for a loaded CI machine; the import list above is the real check

@@ -1,4 +1,4 @@
-"""The paper's experiments (socialpose_core/experiments): every one at smoke on small data, the pose
+"""The paper's experiments (socialpose_experiments): every one at smoke on small data, the pose
 corruptions, attention averaging, the latency function and the command."""
 
 import json
@@ -12,7 +12,7 @@ import torch
 from socialpose_core.batch import collate
 from socialpose_core.engine.config import ConfigError
 from socialpose_core import pose_corruption as corruption
-from socialpose_core.experiments import EXPERIMENTS, run_experiment
+from socialpose_experiments import EXPERIMENTS, run_experiment
 from socialpose_core.latency import Latency, measure_latency
 from socialpose_core.plugins import get_manager
 from socialpose_core.skeletons import get_skeleton
@@ -63,7 +63,7 @@ def test_cached_models_are_loaded_not_retrained(out):
 
 def test_a_model_cached_before_a_code_change_is_not_reused_after_it(tmp_path, monkeypatch):
     from socialpose_core.engine import code_digest
-    from socialpose_core.experiments.common import Context
+    from socialpose_experiments.common import Context
 
     ctx = Context("main", data_options=SMALL, budget="smoke", out=tmp_path, backbone=FAST, say=lambda _: None)
     config = ctx.config(pose="none")
@@ -236,7 +236,7 @@ class _FixedAttention(torch.nn.Module):
 
 
 def test_attention_is_averaged_into_per_joint_and_per_frame_shares():
-    from socialpose_core.experiments.attention import received_attention
+    from socialpose_experiments.attention import received_attention
 
     scenes = random_scenes(5, seed=7)
     config = type("Cfg", (), {"pose": "3d", "normalise_heading": True, "eval_batch_size": 2, "joints": None,
@@ -288,10 +288,10 @@ def test_experiment_command(tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from socialpose_core.experiments.command import experiment
+    from socialpose_experiments import plugin
 
     app = typer.Typer()
-    app.command("experiment")(experiment)
+    plugin.register_commands(app=app)  # what the CLI calls at start, through the entry point
     app.command("other")(lambda: None)
     args = ["experiment", "jrdb", "--budget", "smoke", "--backbone", FAST, "--out", str(tmp_path)]
     args += [x for k, v in SMALL.items() for x in ("--data-opt", f"{k}={v}")]

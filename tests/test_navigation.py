@@ -4,10 +4,10 @@ import time
 import numpy as np
 import pytest
 
-from socialpose_core.navigation.crowd import Crowd
-from socialpose_core.navigation.forces import SocialForceConfig, goal_force, pedestrian_force, prediction_force
-from socialpose_core.navigation.metrics import common_time, summarise, table
-from socialpose_core.navigation.simulation import NavConfig, Outcome, Trial, _segment_min_distance, make_trials, simulate
+from socialpose_navigation.crowd import Crowd
+from socialpose_navigation.forces import SocialForceConfig, goal_force, pedestrian_force, prediction_force
+from socialpose_navigation.metrics import common_time, summarise, table
+from socialpose_navigation.simulation import NavConfig, Outcome, Trial, _segment_min_distance, make_trials, simulate
 
 FPS, T = 10.0, 401  # 40 s recordings
 TIMES = np.arange(T) / FPS
@@ -199,10 +199,11 @@ def test_navigate_command_writes_the_table(tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from socialpose_core.navigation.command import navigate, run_navigation
+    from socialpose_navigation import plugin
+    from socialpose_navigation.command import run_navigation
 
     app = typer.Typer()
-    app.command("navigate")(navigate)
+    plugin.register_commands(app=app)  # what the CLI calls at start, through the entry point
     app.command("other")(lambda: None)
     result = CliRunner().invoke(app, ["navigate", "--checkpoint", str(tmp_path / "missing"), "--episodes", "2"])
     assert result.exit_code == 2 and "missing" in result.output
@@ -216,7 +217,7 @@ def test_navigate_command_writes_the_table(tmp_path):
 def test_an_episode_is_animated(tmp_path):
     from PIL import Image
 
-    from socialpose_core.navigation.animation import write_gif
+    from socialpose_navigation.animation import write_gif
 
     c = crowd(walker(-8.0, -3.1, 4.0, 0.0), walker(2.0, 0.0, 0.0, 0.0))
     o = simulate([c], [trial()], predictor=constant_velocity_predictor(), record=[0])[0]

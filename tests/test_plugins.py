@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from installed_apps import declared_entry_points, dist_info_folder, env_with
 from socialpose_core.hookspecs import hookimpl
 from socialpose_core.plugins import Manager, PluginError, get_manager
 
@@ -36,6 +37,10 @@ class _Broken:
     @hookimpl
     def register_backbones(self, register):
         raise RuntimeError("this plugin is broken")
+
+    @hookimpl
+    def register_commands(self, app):
+        raise RuntimeError("cannot add its command")
 
 
 def test_a_broken_plugin_is_reported_and_the_rest_work():
@@ -74,6 +79,73 @@ def test_an_entry_point_that_fails_to_import_is_listed_with_its_error(tmp_path):
 def test_disabled_plugins_are_not_loaded(tmp_path):
     out = _run(["plugins"], tmp_path, {"SOCIALPOSE_DISABLE_PLUGINS": "lstm"})
     assert "vanilla_lstm" not in out.stdout and "constant_velocity" in out.stdout
+
+
+def _listing(text: str) -> dict[str, list[str]]:
+    """`socialpose plugins` as {plugin: [its "(distribution version)", then its indented lines]}."""
+    blocks: dict[str, list[str]] = {}
+    for line in text.splitlines():
+        if line and not line.startswith(" "):
+            name, _, dist = line.partition("  ")
+            blocks[name] = [dist]
+        elif line.strip() and blocks:
+            blocks[list(blocks)[-1]].append(line.strip())
+    return blocks
+
+
+def test_the_applications_come_in_through_their_entry_points_like_any_plugin(tmp_path):
+    assert declared_entry_points()["experiments"] == "socialpose_experiments.plugin"
+    assert declared_entry_points()["navigation"] == "socialpose_navigation.plugin"
+    folder = dist_info_folder(tmp_path)
+    listed = _run(["plugins"], folder)
+    assert listed.returncode == 0, listed.stderr
+    blocks = _listing(listed.stdout)
+    for name, command in (("experiments", "experiment"), ("navigation", "navigate")):
+        assert blocks[name][0].startswith("(socialpose ")
+        assert f"commands: {command}" in blocks[name] and "hooks: register_commands" in blocks[name], listed.stdout
+    assert not any(line.startswith("commands:") for line in blocks["core"])
+    for args, served in ((["experiment", "--help"], "Run one of the paper's experiments"),
+                         (["navigate", "--help"], "Robot crowd navigation")):
+        out = _run(args, folder)
+        assert out.returncode == 0 and served in out.stdout, out.stderr
+
+
+def test_disabling_the_applications_removes_their_commands(tmp_path):
+    folder = dist_info_folder(tmp_path)
+    off = {"SOCIALPOSE_DISABLE_PLUGINS": "experiments,navigation"}
+    help_text = _run(["--help"], folder, off).stdout
+    assert "run" in help_text and "experiment" not in help_text and "navigate" not in help_text
+    out = _run(["experiment", "main", "--budget", "smoke"], folder, off)
+    assert out.returncode == 2 and "No such command 'experiment'" in out.stderr
+    listed = _run(["plugins"], folder, off).stdout
+    assert "experiments  (" not in listed and "navigation  (" not in listed and "core  (socialpose" in listed
+
+
+class _Commands:
+    @hookimpl
+    def register_commands(self, app):
+        app.command("hello")(lambda: print("hello"))
+
+
+def test_register_commands_records_what_each_plugin_added_and_survives_a_broken_one():
+    import typer
+    from typer.testing import CliRunner
+
+    from socialpose_core.cli import register_plugin_commands
+
+    manager = get_manager()
+    manager.register(_Commands(), name="hello-plugin")
+    manager.register(_Broken(), name="broken-commands")
+    try:
+        app = typer.Typer()
+        app.command("other")(lambda: None)
+        register_plugin_commands(app)
+        assert manager.plugins["hello-plugin"].commands == ["hello"]
+        assert "cannot add its command" in manager.plugins["broken-commands"].error
+        assert CliRunner().invoke(app, ["hello"]).output == "hello\n"
+    finally:
+        manager.unregister("hello-plugin")
+        manager.unregister("broken-commands")
 
 
 def test_the_template_plugin_installs_through_its_entry_point_and_runs(tmp_path):

@@ -40,13 +40,14 @@ def parse_data_spec(spec: str) -> tuple[str, Optional[str]]:
     return name, (path if sep else None)
 
 
-def parse_options(pairs: list[str] | tuple[str, ...] | None) -> dict[str, str]:
-    """``["test=hotel", "skip_bad=true"]`` -> {"test": "hotel", "skip_bad": "true"}."""
+def parse_options(pairs: list[str] | tuple[str, ...] | None, flag: str = "--data-opt") -> dict[str, str]:
+    """``["test=hotel", "skip_bad=true"]`` -> {"test": "hotel", "skip_bad": "true"}; ``flag`` names
+    the option in the error (``--opt`` for an experiment's options)."""
     options: dict[str, str] = {}
     for pair in pairs or ():
         key, sep, value = pair.partition("=")
         if not sep or not key:
-            raise DataError(f"--data-opt {pair!r}: expected key=value")
+            raise DataError(f"{flag} {pair!r}: expected key=value")
         options[key.strip()] = value.strip()
     return options
 
@@ -63,11 +64,13 @@ def option_bool(options: dict[str, str], key: str, default: bool) -> bool:
 
 
 def option_number(options: dict[str, str], key: str, default, kind=int, *, low=None, high=None,
-                  low_open: bool = False, high_open: bool = False):
+                  low_open: bool = False, high_open: bool = False, flag: str = "--data-opt",
+                  error: type[Exception] = DataError):
     """``options[key]`` as an ``int`` or a finite ``float`` within the bounds given, else ``default``.
 
     ``low``/``high`` are inclusive unless ``low_open``/``high_open``; NaN, inf and a value out of
-    range are one DataError naming the option and what it expects ("a number in [0, 1)")."""
+    range are one ``error`` naming the option (``flag key=value``) and what it expects ("a number
+    in [0, 1)"). The readers' ``--data-opt`` and the experiments' ``--opt`` both read numbers here."""
     value = options.get(key)
     if value is None:
         return default
@@ -85,7 +88,7 @@ def option_number(options: dict[str, str], key: str, default, kind=int, *, low=N
     if number is None or (kind is not int and not math.isfinite(number)) or (
             low is not None and (number <= low if low_open else number < low)) or (
             high is not None and (number >= high if high_open else number > high)):
-        raise DataError(f"--data-opt {key}={value}: expected {what}") from None
+        raise error(f"{flag} {key}={value}: expected {what}") from None
     return number
 
 

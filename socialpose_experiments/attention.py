@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from socialpose_core.experiments.common import display, fmt, plt
+from socialpose_experiments.common import display, fmt, plt
 
 
 def received_attention(model, config, scenes) -> dict:

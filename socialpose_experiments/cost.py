@@ -4,16 +4,16 @@ and without pose, on the CPU and, where one is available, on the GPU."""
 
 from __future__ import annotations
 
-from socialpose_core.experiments.common import display, pair
+from socialpose_experiments.common import display, pair
 from socialpose_core.latency import available_devices, batch1_latency
 
 
 def run_cost(ctx):
     ctx.title = 'Computational cost (Table "computational cost")'
     pose = ctx.pose_kind("3d")
-    passes = ctx.option("passes", 5, int)
-    warmup = ctx.option("warmup", 10, int)
-    limit = ctx.option("limit", 0, int) or None
+    passes = ctx.option("passes", 5, int, low=1)
+    warmup = ctx.option("warmup", 10, int, low=0)
+    limit = ctx.option("limit", 0, int, low=0) or None
     devices = [d.strip() for d in ctx.option("devices", ",".join(available_devices())).split(",") if d.strip()]
     models = [("baseline", ctx.train(ctx.config("none"), "baseline")), ("pose", ctx.train(ctx.config(pose), "pose"))]
     test = ctx.scenes(models[0][1].config)["test"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from socialpose_core.experiments.common import display, fmt, plt
+from socialpose_experiments.common import display, fmt, plt
 from socialpose_core.metrics import primary_ade
 
 TRUTH, BASELINE, POSE, OTHER = "tab:green", "tab:red", "tab:blue", "0.6"
@@ -94,7 +94,7 @@ def draw_scenes(pyplot, scenes, baseline, pose_model, path, title):
 def run_qualitative(ctx):
     ctx.title = 'Qualitative results (Figs. "qualitative examples")'
     pose = ctx.pose_kind("3d")
-    count = ctx.option("scenes", 4, int)
+    count = ctx.option("scenes", 4, int, low=1)
     baseline = ctx.train(ctx.config("none"), "baseline")
     model = ctx.train(ctx.config(pose), "pose")
     test = ctx.scenes(model.config)["test"]

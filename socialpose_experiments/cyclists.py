@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from socialpose_core.experiments.common import display, fmt
+from socialpose_experiments.common import display, fmt
 from socialpose_core.metrics import primary_ade, primary_fde
 from socialpose_core.scene import AGENT_CLASSES, CYCLIST, PEDESTRIAN
 

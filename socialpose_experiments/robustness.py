@@ -4,7 +4,7 @@ per scene with the run's seed + 1000, a different stream from the training noise
 
 from __future__ import annotations
 
-from socialpose_core.experiments.common import display, pair
+from socialpose_experiments.common import display, pair
 
 TRAIN_NOISE = {"kind": "gaussian", "std": 0.1, "fraction": 0.5}  # the paper's noisy training: std 0.1, 50% of scenes
 TEST_NOISE = (0.2, 0.5)
@@ -13,8 +13,8 @@ TEST_NOISE = (0.2, 0.5)
 def run_noise(ctx):
     ctx.title = 'Robustness to noisy pose (Table "noisy pose")'
     pose = ctx.pose_kind("3d")
-    train_std = ctx.option("train_std", TRAIN_NOISE["std"], float)
-    fraction = ctx.option("fraction", TRAIN_NOISE["fraction"], float)
+    train_std = ctx.option("train_std", TRAIN_NOISE["std"], float, low=0)
+    fraction = ctx.option("fraction", TRAIN_NOISE["fraction"], float, low=0, high=1)
     test_stds = [float(s) for s in ctx.option("test_stds", ",".join(map(str, TEST_NOISE))).split(",")]
     spec = {"kind": "gaussian", "std": train_std, "fraction": fraction}
     base = ctx.train(ctx.config("none"), "baseline")

@@ -1,5 +1,5 @@
-"""`socialpose experiment NAME`: the typer command (registered in cli.py with
-``app.command("experiment")(experiment)``). Imports nothing heavy until it runs."""
+"""`socialpose experiment NAME`: the typer command (registered by plugin.py through
+``register_commands``). Imports nothing heavy until it runs."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from typing import List, Optional
 
 import typer
 
-from socialpose_core.experiments import EXPERIMENTS
+from socialpose_core.cli_support import DATA_OPT, DEVICE, data_options, runtime, user_errors
+from socialpose_experiments import EXPERIMENTS
 
 _NAMES = ", ".join(EXPERIMENTS)
 
@@ -16,7 +17,7 @@ _NAMES = ", ".join(EXPERIMENTS)
 def experiment(
     name: str = typer.Argument(..., help=f"the experiment: {_NAMES}"),
     data: str = typer.Option("synthetic", help="dataset NAME[:PATH] (default: the built-in synthetic crowd)"),
-    data_opt: Optional[List[str]] = typer.Option(None, "--data-opt", help="dataset option key=value (repeatable)"),
+    data_opt: Optional[List[str]] = DATA_OPT,
     budget: str = typer.Option("small", help="smoke, tiny, small or paper"),
     backbone: Optional[str] = typer.Option(None, "--backbone", "--plugin",
                                            help="the model of the analysis tables (default autobots, else vanilla_lstm)"),
@@ -24,17 +25,15 @@ def experiment(
     out: Path = typer.Option(Path("runs/experiments"), help="reports go to OUT/NAME/, trained models to OUT/_models/"),
     seed: int = typer.Option(0, help="seed of data sampling, initialisation, shuffling and pose corruption"),
     retrain: bool = typer.Option(False, help="train every model again instead of loading it from OUT/_models/"),
-    device: str = typer.Option("auto", "--device", help="auto (CUDA when available), cpu, cuda or cuda:N"),
+    device: str = DEVICE,
     precision: str = typer.Option("32", "--precision", help="32, bf16 or fp16 (CUDA); the loss stays float32"),
 ):
     """Run one of the paper's experiments; writes report.md, results.json and figures to OUT/NAME/."""
-    from socialpose_core.cli import _runtime, user_errors
-
-    with user_errors(), _runtime(device, precision):
+    with user_errors(), runtime(device, precision):
         from socialpose_core.datasets import parse_options
-        from socialpose_core.experiments import run_experiment
+        from socialpose_experiments import run_experiment
 
-        info = run_experiment(name, data=data, data_options=parse_options(data_opt), budget=budget, out=out,
-                              backbone=backbone, seed=seed, options=parse_options(opt), retrain=retrain,
+        info = run_experiment(name, data=data, data_options=data_options(data_opt), budget=budget, out=out,
+                              backbone=backbone, seed=seed, options=parse_options(opt, flag="--opt"), retrain=retrain,
                               say=typer.echo)
         typer.echo((Path(out) / name / "report.md").read_text() if info else "")

@@ -12,7 +12,7 @@ import attrs
 
 from socialpose_core.engine.config import ConfigError
 from socialpose_core.metrics import min_ade, min_fde, primary_ade, primary_fde
-from socialpose_core.experiments.common import POSE_TEXT, display, gain, pair
+from socialpose_experiments.common import POSE_TEXT, display, gain, pair
 
 # The paper's row order of Table "Quantitative results": extra trajectory-only baselines first,
 # then each backbone with and without the pose encoder.
@@ -163,7 +163,7 @@ def run_pixel_space(ctx):
                           "9 + 12 protocol (ACTEV: 8 + 12). The published rows (Next) are on ACTEV.")
         ds = ctx.dataset(data, options)
     pose = ctx.pose_kind("2d", data, options)
-    k = ctx.option("modes", 20, int)
+    k = ctx.option("modes", 20, int, low=1)
     cls = ctx.manager.backbone(ctx.backbone)
     extra = {}
     if "modes" in {f.name for f in attrs.fields(cls.Config)} and ctx.budget != "smoke":

@@ -132,14 +132,14 @@ class Context:
 
     # -- options ----------------------------------------------------------------------------------
 
-    def option(self, key: str, default, kind=str):
-        value = self.options.get(key)
-        if value is None:
-            return default
-        try:
-            return kind(value)
-        except ValueError:
-            raise ConfigError(f"--opt {key}={value}: expected a {kind.__name__}") from None
+    def option(self, key: str, default, kind=str, **bounds):
+        """``--opt key=value`` as text, or (``kind`` int or float) as a number checked like a
+        reader's ``--data-opt`` (``datasets.option_number``: ``low``, ``high``, NaN and inf refused)."""
+        if kind is str:
+            return self.options.get(key, default)
+        from socialpose_core.datasets import option_number
+
+        return option_number(self.options, key, default, kind, flag="--opt", error=ConfigError, **bounds)
 
     # -- data -------------------------------------------------------------------------------------
 
@@ -327,7 +327,7 @@ class Context:
 
 
 def _paper(name: str) -> str:
-    from socialpose_core.experiments import EXPERIMENTS
+    from socialpose_experiments import EXPERIMENTS
 
     return EXPERIMENTS[name].paper if name in EXPERIMENTS else name
 

@@ -32,8 +32,8 @@ from typing import Optional, Sequence
 import attrs
 import numpy as np
 
-from socialpose_core.navigation.crowd import Crowd
-from socialpose_core.navigation.forces import SocialForceConfig, goal_force, pedestrian_force, prediction_force
+from socialpose_navigation.crowd import Crowd
+from socialpose_navigation.forces import SocialForceConfig, goal_force, pedestrian_force, prediction_force
 
 
 @attrs.frozen

@@ -18,7 +18,7 @@ import attrs
 @attrs.frozen
 class ExperimentInfo:
     name: str
-    target: str  # "module:function" under socialpose_core.experiments
+    target: str  # "module:function" under socialpose_experiments
     paper: str  # the paper's table / figure it reproduces
     description: str
 
@@ -60,12 +60,12 @@ def get_runner(name: str):
     if name not in EXPERIMENTS:
         raise ConfigError(f"experiment {name!r}: expected one of {', '.join(EXPERIMENTS)}")
     module, _, function = EXPERIMENTS[name].target.partition(":")
-    return getattr(importlib.import_module(f"socialpose_core.experiments.{module}"), function)
+    return getattr(importlib.import_module(f"socialpose_experiments.{module}"), function)
 
 
 def run_experiment(name: str, **kwargs):
-    """Run experiment ``name``; keyword arguments as :class:`~socialpose_core.experiments.common.Context`."""
-    from socialpose_core.experiments.common import Context
+    """Run experiment ``name``; keyword arguments as :class:`~socialpose_experiments.common.Context`."""
+    from socialpose_experiments.common import Context
 
     runner = get_runner(name)
     ctx = Context(name=name, **kwargs)

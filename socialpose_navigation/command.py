@@ -1,8 +1,8 @@
 """`socialpose navigate`: the social-force navigator without prediction, with a trajectory-only
 predictor and with a pose predictor, on the same episodes; the paper's table and GIFs.
 
-``run_navigation`` is the Python entry point; ``navigate`` is the typer command (registered in the
-CLI with ``app.command("navigate")(navigate)``). Heavy imports happen inside the functions.
+``run_navigation`` is the Python entry point; ``navigate`` is the typer command (registered by
+plugin.py through ``register_commands``). Heavy imports happen inside the functions.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ from typing import Callable, Optional, Sequence
 
 import typer
 
+from socialpose_core.cli_support import runtime, user_errors
+
 EPISODES_PER_CROWD = 5  # trials drawn from each recorded crowd (different egos and start times)
 EXTRA_ROWS = ("cv", "oracle")
 
@@ -22,7 +24,7 @@ EXTRA_ROWS = ("cv", "oracle")
 def load_source(source: str, count: int, seed: int = 1000):
     """Crowds for ``source``: "synthetic" or "bvh:PATH" (Bandai-style BVH walkers composed into crowds)."""
     from socialpose_core.datasets import DataError
-    from socialpose_core.navigation.crowd import bandai_crowds, synthetic_crowds
+    from socialpose_navigation.crowd import bandai_crowds, synthetic_crowds
 
     name, _, path = source.partition(":")
     if name == "synthetic":
@@ -83,9 +85,9 @@ def run_navigation(checkpoint=None, baseline_checkpoint=None, episodes: int = 30
     ``predictors`` (label -> Predictor) replaces the checkpoints when given (tests, benchmarks).
     """
     from socialpose_core.engine.config import ConfigError
-    from socialpose_core.navigation.forces import SocialForceConfig
-    from socialpose_core.navigation.metrics import common_time, summarise, table
-    from socialpose_core.navigation.simulation import NavConfig, make_trials, simulate
+    from socialpose_navigation.forces import SocialForceConfig
+    from socialpose_navigation.metrics import common_time, summarise, table
+    from socialpose_navigation.simulation import NavConfig, make_trials, simulate
     from socialpose_core.predictor import Predictor
 
     nav = nav or NavConfig()
@@ -144,7 +146,7 @@ def run_navigation(checkpoint=None, baseline_checkpoint=None, episodes: int = 30
         if not 0 <= i < len(trials):
             raise ConfigError(f"--gif-episodes {i}: expected an episode index below {len(trials)}")
     if chosen:
-        from socialpose_core.navigation.animation import write_gif
+        from socialpose_navigation.animation import write_gif
 
         subset = [trials[i] for i in chosen]
         for label, method in methods.items():
@@ -198,14 +200,12 @@ def navigate(
 ):
     """Robot crowd navigation (paper §IV-K): a social-force robot without prediction, with a
     trajectory-only predictor and with a pose predictor; prints the paper's table."""
-    from socialpose_core.cli import _runtime, user_errors
-
-    with user_errors(), _runtime(device, precision):
+    with user_errors(), runtime(device, precision):
         import attrs
 
         from socialpose_core.engine.config import ConfigError
-        from socialpose_core.navigation.forces import SocialForceConfig
-        from socialpose_core.navigation.simulation import NavConfig
+        from socialpose_navigation.forces import SocialForceConfig
+        from socialpose_navigation.simulation import NavConfig
 
         if replan_every < 1:
             raise ConfigError(f"--replan-every {replan_every}: expected at least 1")
