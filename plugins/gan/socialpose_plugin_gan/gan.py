@@ -45,6 +45,7 @@ from socialpose_plugin_lstm.recurrent import (
     Teacher,
     decode_steps,
     displacement_l2,
+    known_displacements,
     counted_agents,
     encoder_prev,
     lstm_step,
@@ -269,9 +270,7 @@ def scene_variety_loss(prediction, batch) -> torch.Tensor:
     traj = prediction.traj
     pred_disp = traj - torch.cat([last.expand(-1, -1, traj.shape[2], -1, -1), traj[:, :, :, :-1]], dim=3)
     true_disp = batch.fut_traj - torch.cat([batch.last_obs[:, :, None], batch.fut_traj[:, :, :-1]], dim=2)
-    prev_ok = torch.cat([batch.obs_valid[:, :, -1:], batch.fut_valid[:, :, :-1]], dim=2)
-    agents = counted_agents(prediction, batch, primary_only=False)
-    known = (batch.fut_valid & prev_ok & agents[..., None]).float()  # [B, N, T]
+    known = (known_displacements(batch) & counted_agents(prediction, batch, primary_only=False)[..., None]).float()
     err = ((pred_disp - true_disp[:, :, None]) ** 2).sum(-1)  # [B, N, K, T]
     per_scene = (err * known[:, :, None]).sum(dim=(1, 3))  # [B, K]
     counted = known.sum(dim=(1, 2))
@@ -407,11 +406,7 @@ class GAN(Backbone):
                 weight = self._scored(pred, batch)[:, None]
                 logits = self._scores(disc, batch, torch.stack([batch.fut_traj, pred.traj[:, :, 0]], dim=1))
                 d_loss = _bce(logits[:, :1], _label(step, phase), weight) + _bce(logits[:, 1:], 0.0, weight)
-                _check_finite(d_loss, "discriminator", self.name, step)
-                d_opt.zero_grad(set_to_none=True)
-                d_loss.backward()
-                d_opt.step()
-                logs["discriminator"] = d_loss.item()
+                logs["discriminator"] = self._optimise(d_opt, d_loss, "discriminator", step)
                 continue
             pred = model.decoder(model.sequence_encoder(batch, pose), batch, pose, k=c.k_train, salt=salt)
             variety = self.loss(pred, batch)
@@ -419,14 +414,20 @@ class GAN(Backbone):
             fake = pred.traj[:, :, -1][:, None]  # the last sample, as both references score
             adversarial = _bce(self._scores(disc, batch, fake), _label(step, phase), weight)
             g_loss = variety + c.adversarial_weight * adversarial
-            _check_finite(g_loss, "generator", self.name, step)
-            g_opt.zero_grad(set_to_none=True)
-            g_loss.backward()
-            if c.g_clip:
-                nn.utils.clip_grad_norm_([p for g in g_opt.param_groups for p in g["params"]], c.g_clip)
-            g_opt.step()
-            logs.update(loss=g_loss.item(), variety=variety.item(), adversarial=adversarial.item())
+            logs["loss"] = self._optimise(g_opt, g_loss, "generator", step, clip=c.g_clip)
+            logs.update(variety=variety.item(), adversarial=adversarial.item())
         return logs
+
+    def _optimise(self, optimiser, loss, which: str, step: int, clip: Optional[float] = None) -> float:
+        """One step of ``optimiser`` on ``loss`` (the discriminator's or the generator's), its
+        gradient clipped to ``clip`` when given; a non-finite loss is a TrainingError."""
+        _check_finite(loss, which, self.name, step)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        if clip:
+            nn.utils.clip_grad_norm_([p for g in optimiser.param_groups for p in g["params"]], clip)
+        optimiser.step()
+        return loss.item()
 
 
 class SocialGAN(GAN):
