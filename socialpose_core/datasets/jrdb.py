@@ -35,9 +35,9 @@ from typing import Optional
 import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool
-from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option
 from socialpose_core.datasets.reader_checks import EXACT_INT, PIXEL_LIMIT, json_number, load_json, number, within
-from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
+from socialpose_core.datasets.tracks import Tracks, splits_dataset, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
 
@@ -304,13 +304,12 @@ def _load(path: str, options: dict) -> Dataset:
                 obs = PROTOCOL.obs_len
                 got = [s for s in got if s.joint_valid2d[0, :obs].any(-1).all()]
             splits[split].extend(got)
-    if not any(splits.values()):
-        raise DataError(f"{path}: the JRDB scenes yield no scene: no pedestrian is tracked for {PROTOCOL.seq_len} "
-                        f"steps at 2.5 fps{' with keypoints at every observed step' if require_pose else ''}")
-    desc = (f"JRDB-Pose fixed-camera scenes ({len(parsed)}{'; missing ' + ', '.join(missing) if missing else ''}): "
-            f"{sum(map(len, splits.values()))} scenes, 2D pose jrdb_17, pose2d_scale {scale:.1f} px")
-    return Dataset(name=NAME, protocol=PROTOCOL, train=splits["train"], val=splits["val"], test=splits["test"],
-                   description=with_warning(desc, problems.report(NAME)))
+    return splits_dataset(
+        NAME, PROTOCOL, splits,
+        f"JRDB-Pose fixed-camera scenes ({len(parsed)}{'; missing ' + ', '.join(missing) if missing else ''}): "
+        f"{{scenes}} scenes, 2D pose jrdb_17, pose2d_scale {scale:.1f} px", problems.report(NAME),
+        empty=f"{path}: the JRDB scenes yield no scene: no pedestrian is tracked for {PROTOCOL.seq_len} steps at "
+              f"2.5 fps{' with keypoints at every observed step' if require_pose else ''}")
 
 
 def load(path: Optional[str], options: dict) -> Dataset:

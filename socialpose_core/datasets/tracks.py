@@ -12,7 +12,8 @@ frame rate) and then calls ``tracks_to_scenes``; the steps of paper §IV-A live 
   interacting with sub-types, other), with the thresholds of trajnetplusplusdataset's
   ``get_type.py`` / ``interactions.py``;
 - ``balance``: the Trajnet++ acceptance of static scenes (10 %) and an optional cap on the share
-  of any one type.
+  of any one type;
+- ``splits_dataset``: the reader's train/val/test scenes as its ``Dataset`` (refused when empty).
 
 numpy only.
 """
@@ -441,3 +442,19 @@ def tracks_to_scenes(
                 kw[f"joint_valid{kind}"] = jv[idx, sl]
             scenes.append(Scene(traj=traj, valid=valid, meta=meta, agent_class=tracks.agent_class[idx], **kw))
     return scenes
+
+
+def splits_dataset(name: str, protocol: Protocol, splits: dict[str, list], description: str, warning: str,
+                   empty: str):
+    """The ``Dataset`` a track reader ends with. ``splits`` maps train, val and test to their
+    scenes; ``empty`` is the DataError's message when no split holds a scene; ``{scenes}`` in
+    ``description`` becomes their count, and the skipped-input ``warning`` is appended to it."""
+    from socialpose_core.datasets import DataError
+    from socialpose_core.datasets.cache import with_warning
+    from socialpose_core.scene import Dataset
+
+    total = sum(map(len, splits.values()))
+    if not total:
+        raise DataError(empty)
+    return Dataset(name=name, protocol=protocol, train=splits["train"], val=splits["val"], test=splits["test"],
+                   description=with_warning(description.format(scenes=total), warning))

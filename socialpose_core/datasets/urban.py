@@ -30,9 +30,9 @@ from typing import Optional, Sequence
 import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool
-from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option, with_warning
+from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option
 from socialpose_core.datasets.reader_checks import json_number, load_json, number, split_where, within
-from socialpose_core.datasets.tracks import Tracks, tracks_to_scenes
+from socialpose_core.datasets.tracks import Tracks, splits_dataset, tracks_to_scenes
 from socialpose_core.scene import CYCLIST, PEDESTRIAN, Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
 
@@ -201,13 +201,12 @@ def _load(path: str, files: list[Path], options: dict) -> Dataset:
             continue
         counts[vru] += 1
         splits[split].extend(tracks_to_scenes(tracks, PROTOCOL, NAME, stride=stride))
-    if not any(splits.values()):
-        raise DataError(f"{path}: the tracks yield no scene; each needs {PROTOCOL.seq_len} steps at "
-                        f"{PROTOCOL.fps:g} fps ({PROTOCOL.seq_len / PROTOCOL.fps:.1f} s) without gaps")
-    desc = (f"Pedestrians and Cyclists in Road Traffic: {counts['ped']} pedestrian and {counts['bike']} cyclist "
-            f"tracks, {sum(map(len, splits.values()))} scenes, 3D pose urban_14; metric ASWAEE")
-    return Dataset(name=NAME, protocol=PROTOCOL, train=splits["train"], val=splits["val"], test=splits["test"],
-                   description=with_warning(desc, problems.report(NAME)))
+    return splits_dataset(
+        NAME, PROTOCOL, splits,
+        f"Pedestrians and Cyclists in Road Traffic: {counts['ped']} pedestrian and {counts['bike']} cyclist "
+        f"tracks, {{scenes}} scenes, 3D pose urban_14; metric ASWAEE", problems.report(NAME),
+        empty=f"{path}: the tracks yield no scene; each needs {PROTOCOL.seq_len} steps at {PROTOCOL.fps:g} fps "
+              f"({PROTOCOL.seq_len / PROTOCOL.fps:.1f} s) without gaps")
 
 
 def load(path: Optional[str], options: dict) -> Dataset:
