@@ -14,7 +14,19 @@ from typing import List, Optional
 
 import typer
 
-from socialpose_core.cli_support import DATA, DATA_OPT, DEVICE, PRECISION, SEED, data_options, runtime, user_errors
+from socialpose_core.cli_support import (
+    CONFIG,
+    DATA,
+    DATA_OPT,
+    DEVICE,
+    PRECISION,
+    PRINT_CONFIG,
+    SEED,
+    config_options,
+    data_options,
+    runtime,
+    user_errors,
+)
 
 app = typer.Typer(
     name="socialpose",
@@ -70,8 +82,12 @@ def _child_argv(ctx) -> list[str]:
         value = ctx.params.get(param.name)
         if getattr(param, "param_type_name", "") != "option" or param.name == "nproc" or value is None:
             continue
+        if param.name == "print_config":
+            continue
         if param.is_flag and param.secondary_opts:
             args.append(param.opts[0] if value else param.secondary_opts[0])
+        elif param.is_flag:
+            args += [param.opts[0]] if value else []
         elif param.multiple:
             for v in value:
                 args += [param.opts[0], str(v)]
@@ -139,6 +155,8 @@ _RESUME_HELP = ("continue the run in --name (without --name: the run of these op
 # (parameter, type, typer option) of every option run and train share, in --help order. --pose's
 # default differs (run compares with a 3D-pose model, train trains one model); only train has --init-from.
 TRAINING_OPTIONS = (
+    ("config", Optional[Path], CONFIG),
+    ("print_config", bool, PRINT_CONFIG),
     ("plugin", str, typer.Option(DEFAULT_BACKBONE, "--plugin", "--backbone",
                                  help="backbone name (or a plugin with one backbone)")),
     ("pose", str, None),
@@ -171,8 +189,8 @@ TRAINING_OPTIONS = (
 def _with_options(table, skip: tuple = (), **replace):
     """Make ``func(ctx, options)`` a command taking the options of ``table`` ((parameter, type,
     typer option) rows, in --help order) less ``skip``, ``replace[parameter]`` standing for the row's
-    option where the commands differ; ``options`` is a dict by parameter name, and known mistakes
-    in the command are one line (user_errors)."""
+    option where the commands differ; ``options`` is a dict by parameter name (--config applied,
+    cli_support.config_options), and known mistakes in the command are one line (user_errors)."""
     params = [inspect.Parameter("ctx", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=typer.Context)]
     params += [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=kind,
                                  default=replace.get(name, option))
@@ -181,8 +199,10 @@ def _with_options(table, skip: tuple = (), **replace):
     def decorate(func):
         @functools.wraps(func)
         def command(ctx: typer.Context, **options):
-            with user_errors():
-                return func(ctx, options)
+            options = config_options(ctx, options)  # None after --print-config
+            if options is not None:
+                with user_errors():
+                    return func(ctx, options)
 
         command.__signature__ = inspect.Signature(params)
         return command

@@ -8,14 +8,26 @@ from typing import List, Optional
 
 import typer
 
-from socialpose_core.cli_support import DATA_OPT, DEVICE, data_options, runtime, user_errors
+from socialpose_core.cli_support import (
+    CONFIG,
+    DATA_OPT,
+    DEVICE,
+    PRINT_CONFIG,
+    config_options,
+    data_options,
+    runtime,
+    user_errors,
+)
 from socialpose_experiments import EXPERIMENTS
 
 _NAMES = ", ".join(EXPERIMENTS)
 
 
 def experiment(
+    ctx: typer.Context,
     name: str = typer.Argument(..., help=f"the experiment: {_NAMES}"),
+    config: Optional[Path] = CONFIG,
+    print_config: bool = PRINT_CONFIG,
     data: str = typer.Option("synthetic", help="dataset NAME[:PATH] (default: the built-in synthetic crowd)"),
     data_opt: Optional[List[str]] = DATA_OPT,
     budget: str = typer.Option("small", help="smoke, tiny, small or paper"),
@@ -29,6 +41,10 @@ def experiment(
     precision: str = typer.Option("32", "--precision", help="32, bf16 or fp16 (CUDA); the loss stays float32"),
 ):
     """Run one of the paper's experiments; writes report.md, results.json and figures to OUT/NAME/."""
+    options = config_options(ctx, ctx.params)  # None after --print-config
+    if options is None:
+        return
+    data_opt, opt = options["data_opt"], options["opt"]
     with user_errors(), runtime(device, precision):
         from socialpose_core.datasets import parse_options
         from socialpose_experiments import run_experiment
