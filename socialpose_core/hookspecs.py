@@ -96,7 +96,10 @@ def register_commands(app):
     """Add commands to the ``socialpose`` CLI.
 
     ``app`` is the root ``typer.Typer``; add commands or sub-apps with ``app.command()`` or
-    ``app.add_typer()``. Called when the CLI starts, so keep imports inside the commands.
+    ``app.add_typer()``. Called when the CLI starts, so keep imports inside the commands. Build
+    them from ``socialpose_core.cli_support`` (``user_errors``, ``runtime``, the shared options),
+    never from ``socialpose_core.cli``; the project's own ``experiment`` and ``navigate`` come
+    this way (docs/plugins.md §8).
     """
 
 
