@@ -12,6 +12,13 @@ from socialpose_plugin_gan.pool_hidden import PoolHiddenNet
 GANS = ["social_gan", "directional_gan"]
 
 
+def _evaluated(name, pose, scenes, seed):
+    """The smoke-sized model in eval mode and a batch of ``scenes`` random scenes."""
+    model, config = build(name, pose)
+    model.eval()
+    return model, make_batch(config, random_scenes(scenes, seed=seed))
+
+
 def _generate(model, batch, k, salt):
     pose = model.encode_pose(batch)
     return model.decoder(model.sequence_encoder(batch, pose), batch, pose, k=k, salt=salt)
@@ -19,9 +26,7 @@ def _generate(model, batch, k, salt):
 
 @pytest.mark.parametrize("name", GANS)
 def test_k_samples_become_k_distinct_equally_likely_modes(name):
-    model, config = build(name, "3d")
-    batch = make_batch(config, random_scenes(5, seed=5))
-    model.eval()
+    model, batch = _evaluated(name, "3d", scenes=5, seed=5)
     with torch.no_grad():
         pred = model(batch)
     k = model.backbone.config.k
@@ -36,9 +41,7 @@ def test_k_samples_become_k_distinct_equally_likely_modes(name):
 
 @pytest.mark.parametrize("name", GANS)
 def test_noise_is_fixed_at_eval_and_changes_with_the_training_step(name):
-    model, config = build(name, "none")
-    batch = make_batch(config, random_scenes(3, seed=6))
-    model.eval()
+    model, batch = _evaluated(name, "none", scenes=3, seed=6)
     with torch.no_grad():
         assert torch.equal(model(batch).traj, model(batch).traj)
         step1, again, step2 = (_generate(model, batch, 2, s).traj for s in (1, 1, 2))
