@@ -44,7 +44,6 @@ from socialpose_plugin_lstm.recurrent import (
     PooledEncoder,
     Teacher,
     decode_steps,
-    displacement_l2,
     known_displacements,
     counted_agents,
     encoder_prev,
