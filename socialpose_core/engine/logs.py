@@ -74,7 +74,7 @@ class TrainingLog:
         self.clock = clock
         self.columns: Optional[list[str]] = None
         self.writer = None
-        self._file = None
+        self._scenes = 0
         if not enabled:
             return
         if log is not None and log not in LOG_KINDS:
@@ -94,7 +94,6 @@ class TrainingLog:
         if log == "tensorboard":
             self.writer = tensorboard_writer(self.folder / TENSORBOARD, None if resume_step is None else resume_step + 1)
         self._since = self.clock()
-        self._scenes = 0
 
     def trained(self, scenes: int):
         """Count the scenes of one optimiser step (for scenes/s)."""
