@@ -39,7 +39,7 @@ def test_a_run_logs_every_step_and_every_validation(tmp_path, scenes):
     rows = read_steps(tmp_path)
     assert list(rows[0]) == ["step", "epoch", "loss", "lr", "scenes_per_s"]
     assert [r["step"] for r in rows] == list(range(1, 11)) and [r["epoch"] for r in rows] == [0] * 3 + [1] * 3 + [2] * 3 + [3]
-    assert all(r["loss"] > 0 and r["lr"] == pytest.approx(config().lr) for r in rows)
+    assert all(r["loss"] > 0 and r["lr"] == pytest.approx(config().lr) and r["scenes_per_s"] > 0 for r in rows)
     val = read_validation(tmp_path)
     assert [(v["step"], v["val_ade"]) for v in val] == [(h["step"], h["val_ade"]) for h in result.history]
     assert val[-1]["best_val_ade"] == result.best_val
