@@ -5,6 +5,7 @@ This is what robotics users call (``docs/predictor.md``)::
     from socialpose_core.predictor import Predictor
 
     predictor = Predictor.from_checkpoint("runs/my-run/pose")     # a file or a model folder
+    predictor = Predictor.from_pretrained("vanilla_lstm-3d-bandai")  # or a model of the zoo (docs/zoo.md)
     scene = predictor.make_scene(positions, pose3d=pose)           # positions [N, T_obs, 2]
     out = predictor.predict(scene, dt=0.25)                        # every agent, original frame
     out.most_likely()                                              # [N, T, 2]
@@ -159,7 +160,7 @@ class Predictor:
 
     @classmethod
     def from_checkpoint(cls, path, fps: Optional[float] = None, batch_size: int = 256, device=None) -> "Predictor":
-        """Load a checkpoint file, or a model folder (its best checkpoint).
+        """Load a checkpoint file, a model folder (its best checkpoint) or ``zoo:NAME`` (the zoo).
 
         ``fps`` is the frame rate the model was trained at; it is read from the checkpoint's
         config (its dataset's protocol) and needs passing only for data no reader describes.
@@ -181,6 +182,16 @@ class Predictor:
         protocol = Protocol(config.obs_len, config.pred_len, float(rate), units)
         predictor = cls(model, config, protocol, batch_size=batch_size, device=device)
         predictor.path = ck.path
+        return predictor
+
+    @classmethod
+    def from_pretrained(cls, name: str, batch_size: int = 256, device=None) -> "Predictor":
+        """A model of the installed model zoo by its name (``socialpose zoo`` lists them), e.g.
+        ``"vanilla_lstm-3d-bandai"``: ``from_checkpoint("zoo:" + name)``. Nothing is downloaded;
+        without the zoo distribution installed this is a CheckpointError saying so."""
+        location = name if name.startswith("zoo:") else f"zoo:{name}"
+        predictor = cls.from_checkpoint(location, batch_size=batch_size, device=device)
+        predictor.name = location[len("zoo:"):]
         return predictor
 
     # ------------------------------------------------------------------------------------------

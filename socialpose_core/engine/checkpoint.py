@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import tempfile
 import warnings
 from pathlib import Path
@@ -306,9 +307,49 @@ def latest_checkpoint(folder, use: Optional[Callable[[Checkpoint], None]] = None
     return None
 
 
+# Installed checkpoint sources: an entry point named after its scheme (``zoo`` for ``zoo:NAME``)
+# whose object, called with the part after the colon, returns the checkpoint file. The core
+# finds them by group, so it never imports a source (the model zoo is one) by name.
+CHECKPOINT_SOURCES = "socialpose.checkpoint_sources"
+_SCHEME = re.compile(r"([A-Za-z][A-Za-z0-9_+-]+):(.*)", re.DOTALL)
+
+
+def checkpoint_source(text: str) -> Optional[tuple[str, str]]:
+    """(scheme, name) of a ``scheme:name`` checkpoint location; None for a path (one existing on
+    disk, or a drive letter like ``C:``, is always a path)."""
+    match = _SCHEME.fullmatch(text)
+    if match is None or Path(text).exists():
+        return None
+    return match.group(1), match.group(2)
+
+
+def resolve_source(scheme: str, name: str) -> Path:
+    """The file an installed checkpoint source gives for ``scheme:name`` (CheckpointError: none
+    is installed for the scheme, or it refuses the name)."""
+    from importlib import metadata
+
+    disabled = {n.strip() for n in os.environ.get("SOCIALPOSE_DISABLE_PLUGINS", "").split(",") if n.strip()}
+    sources = {ep.name: ep for ep in metadata.entry_points(group=CHECKPOINT_SOURCES) if ep.name not in disabled}
+    if scheme not in sources:
+        have = ", ".join(f"{s}:" for s in sorted(sources)) or "none"
+        raise CheckpointError(f"{scheme}:{name}: no installed plugin resolves {scheme}: checkpoints "
+                              f"(entry-point group {CHECKPOINT_SOURCES}; installed: {have})")
+    try:
+        resolver = sources[scheme].load()
+    except Exception as exc:
+        raise CheckpointError(f"{scheme}:{name}: the {scheme}: checkpoint source does not load "
+                              f"({checks.one_line(exc)})") from None
+    found = resolver(name)
+    if not isinstance(found, (str, os.PathLike)):
+        raise CheckpointError(f"{scheme}:{name}: the {scheme}: source returned {type(found).__name__}, not a path")
+    return Path(found)
+
+
 def resolve_checkpoint_path(path) -> Path:
-    """A checkpoint file, or a model folder (its best checkpoint)."""
-    path = Path(path)
+    """A checkpoint file, a model folder (its best checkpoint), or ``scheme:name`` of an installed
+    checkpoint source (``zoo:vanilla_lstm-3d-bandai`` with the model zoo installed)."""
+    source = checkpoint_source(str(path))
+    path = resolve_source(*source) if source else Path(path)
     if path.is_dir():
         if (path / BEST).is_file():
             return path / BEST
