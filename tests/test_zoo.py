@@ -10,6 +10,7 @@ from importlib import metadata
 
 import numpy as np
 import pytest
+import typer
 from safetensors import safe_open
 from typer.testing import CliRunner
 
@@ -61,6 +62,10 @@ def cli(*args, **env):
 def test_an_unconverged_model_is_refused_without_the_flag(run, tmp_path):
     with pytest.raises(ZooError, match="budget 'smoke', not 'converge'.*--allow-unconverged"):
         zoo_build.build_entry(run / "pose", NAME, zoo_dir=tmp_path, command=COMMAND)
+    script = subprocess.run([sys.executable, "-m", "socialpose_zoo.build", str(run / "pose"), "--name", NAME,
+                             "--command", COMMAND, "--zoo-dir", str(tmp_path)], capture_output=True, text=True,
+                            timeout=300)
+    assert script.returncode == 2 and script.stderr.startswith("error: ") and "--allow-unconverged" in script.stderr
     assert not list(tmp_path.iterdir())
 
 
@@ -161,23 +166,35 @@ def test_the_list_marks_stale_and_unconverged_entries(zoo, tmp_path, monkeypatch
 
 
 def test_the_zoo_command_comes_from_the_plugin(on_path):
-    listed = cli("zoo", **{ZOO_PATH_ENV: str(on_path)})
+    listed = cli("zoo", **{ZOO_PATH_ENV: str(on_path)})  # registered through register_commands, as any plugin's
     assert listed.returncode == 0, listed.stderr
     assert NAME in listed.stdout and "unconverged" in listed.stdout
-    shown = cli("zoo", "show", NAME, **{ZOO_PATH_ENV: str(on_path)})
-    assert shown.returncode == 0 and json.loads(shown.stdout)["training"]["command"] == COMMAND
-    missing = cli("zoo", "show", "nope", **{ZOO_PATH_ENV: str(on_path)})
-    assert missing.returncode == 2 and missing.stderr.startswith("error: zoo:nope: no such model")
+
+
+def zoo_cli(*args):
+    from socialpose_zoo.command import zoo_app
+
+    root = typer.Typer()
+    root.add_typer(zoo_app, name="zoo")
+    result = CliRunner().invoke(root, ["zoo", *args])
+    return result.exit_code, result.output
+
+
+def test_show_prints_the_metadata_and_names_a_missing_entry(on_path):
+    code, out = zoo_cli("show", NAME)
+    assert code == 0 and json.loads(out)["training"]["command"] == COMMAND
+    code, out = zoo_cli("show", "nope")
+    assert code == 2 and "error: zoo:nope: no such model" in out
 
 
 def test_the_builder_command_and_its_size_cap(run, tmp_path):
-    result = cli("zoo", "build", str(run / "pose"), "--name", "a", "--command", COMMAND, "--zoo-dir",
-                 str(tmp_path), "--allow-unconverged")
-    assert result.returncode == 0, result.stderr
+    args = ["build", str(run / "pose"), "--name", "a", "--command", COMMAND, "--zoo-dir", str(tmp_path),
+            "--allow-unconverged"]
+    code, out = zoo_cli(*args)
+    assert code == 0, out
     assert list(entries([tmp_path])) == ["a"]
-    again = cli("zoo", "build", str(run / "pose"), "--name", "a", "--command", COMMAND, "--zoo-dir", str(tmp_path),
-                "--allow-unconverged")
-    assert again.returncode == 2 and "--replace" in again.stderr
+    code, out = zoo_cli(*args)
+    assert code == 2 and "--replace" in out
     size = (tmp_path / "a.safetensors").stat().st_size
     with pytest.raises(ZooError, match="a zoo wheel may carry"):
         zoo_build.build_entry(run / "pose", "b", zoo_dir=tmp_path, command=COMMAND, allow_unconverged=True,

@@ -11,7 +11,8 @@ model its config describes is first built on the meta device (no memory) and com
 stored weights, so a crafted width fails as a CheckpointError before anything big is allocated.
 Files of the first format (``socialpose-checkpoint-1``, whose checksum covers the tensors alone)
 still load: their metadata goes through the same checks, only an edit of it is not detected.
-The checks of the training state live in ``checkpoint_checks.py``.
+The checks of the training state live in ``checkpoint_checks.py``. ``resolve_checkpoint_path``
+also takes ``scheme:name`` of an installed checkpoint source (the model zoo's ``zoo:NAME``).
 """
 
 from __future__ import annotations
