@@ -27,6 +27,7 @@ from socialpose_core.cli_support import (
     runtime,
     user_errors,
 )
+from socialpose_core.engine.budgets import budget_help
 
 app = typer.Typer(
     name="socialpose",
@@ -162,7 +163,7 @@ TRAINING_OPTIONS = (
     ("pose", str, None),
     ("data", str, DATA),
     ("data_opt", Optional[List[str]], DATA_OPT),
-    ("budget", str, typer.Option("small", "--budget", help="smoke (seconds), tiny (~1 min), small (minutes), paper")),
+    ("budget", str, typer.Option("small", "--budget", help=budget_help())),
     ("name", Optional[str], typer.Option(None, help="run folder name under --out (default: from the options)")),
     ("out", Path, typer.Option(Path("runs"), help="where run folders go")),
     ("seed", int, SEED),
@@ -179,6 +180,14 @@ TRAINING_OPTIONS = (
                                                           "start a pose model from")),
     ("checkpoint_every", Optional[int], typer.Option(None, "--checkpoint-every", help="optimiser steps between "
                                                      "rolling checkpoints (also at each epoch's end; default 200)")),
+    ("patience", Optional[int], typer.Option(None, help="stop after this many validations without a better "
+                                                        "validation ADE (budget converge: 10)")),
+    ("val_every", Optional[int], typer.Option(None, "--val-every", help="optimiser steps between validations "
+                                              "(default: each epoch's end; under a patience, ~5 % of the time)")),
+    ("max_seconds", Optional[float], typer.Option(None, "--max-seconds", help="wall-clock cap on training, "
+                                                  "counted across resumes (budget converge: 3 h)")),
+    ("log", Optional[str], typer.Option(None, "--log", help="tensorboard: TensorBoard event files beside "
+                                        "steps.csv (needs the tensorboard extra)")),
     ("nproc", int, typer.Option(1, "--nproc", help="data-parallel processes on this machine (torch.distributed); "
                                 "under torchrun leave it at 1")),
     ("device", str, DEVICE),
@@ -218,7 +227,8 @@ def _overrides(options: dict) -> dict:
     every = options.get("checkpoint_every")
     if every is not None and every < 1:
         raise ConfigError(f"--checkpoint-every {every}: expected a number of steps >= 1")
-    out = {key: options.get(key) for key in ("epochs", "max_steps", "lr", "batch_size", "seed", "checkpoint_every")}
+    out = {key: options.get(key) for key in ("epochs", "max_steps", "lr", "batch_size", "seed", "checkpoint_every",
+                                             "patience", "val_every", "max_seconds", "log")}
     kind = options.get("pose_encoder")
     if kind:
         if kind not in POSE_ENCODER_KINDS:
@@ -296,7 +306,8 @@ def _model_and_scenes(options: dict, device):
 
 
 CHECKPOINT_OPTIONS = (
-    ("checkpoint", Path, typer.Option(..., help="a checkpoint file, or a model folder (its best checkpoint)")),
+    ("checkpoint", Path, typer.Option(..., help="a checkpoint file, a model folder (its best checkpoint) or "
+                                                "zoo:NAME (`socialpose zoo`)")),
     ("data", Optional[str], typer.Option(None, "--data", help="NAME[:PATH] of other data (default: the "
                                                               "checkpoint's)")),
     ("data_opt", Optional[List[str]], DATA_OPT),
@@ -304,6 +315,12 @@ CHECKPOINT_OPTIONS = (
     ("out", Optional[Path], None),
     ("device", str, DEVICE),
     ("precision", str, PRECISION),
+)
+PREDICT_OPTIONS = CHECKPOINT_OPTIONS + (
+    ("format", str, typer.Option("socialpose", "--format", help="socialpose (one JSON object per scene) or "
+                                 "trajnetpp (the files Trajnet++'s evaluator reads, one per ground-truth file)")),
+    ("truth_out", Optional[Path], typer.Option(None, "--truth-out", help="trajnetpp: where the ground truth of "
+                                               "files predicted in part goes (the evaluator's test_private/)")),
 )
 
 
@@ -322,28 +339,99 @@ def evaluate(ctx, options):
 
 
 @app.command()
-@_with_options(CHECKPOINT_OPTIONS, out=typer.Option(Path("predictions.ndjson"), help="one JSON object per scene"))
+@_with_options(PREDICT_OPTIONS, out=typer.Option(None, help="--format socialpose: the file (default "
+                                                  "predictions.ndjson); trajnetpp: the folder (default predictions)"))
 def predict(ctx, options):
     """Write predictions (original frame, every predicted agent, every mode with its probability)."""
-    with runtime(options["device"], options["precision"]) as active:
-        import torch
+    from socialpose_core.engine.config import ConfigError
 
+    if options["format"] not in ("socialpose", "trajnetpp"):
+        raise ConfigError(f"--format {options['format']!r}: expected socialpose or trajnetpp")
+    with runtime(options["device"], options["precision"]) as active:
         from socialpose_core.engine.evaluate import predict_batches
 
         config, model, scenes = _model_and_scenes(options, active.device)
-        count, out = 0, options["out"]
-        with open(out, "w") as f:
-            for batch, pred in predict_batches(model, config, scenes):
-                probs = torch.softmax(pred.mode_logits, -1).cpu()  # one copy per batch, not one per agent
-                traj, valid = pred.traj.cpu(), pred.pred_valid.cpu()
-                for b, meta in enumerate(batch.meta):
-                    agents = [
-                        {"agent": n, "modes": traj[b, n].tolist(), "probabilities": probs[b, n].tolist()}
-                        for n in range(batch.N) if valid[b, n]
-                    ]
-                    f.write(json.dumps({"scene_id": meta.scene_id, "dataset": meta.dataset, "agents": agents}) + "\n")
-                    count += 1
-        typer.echo(f"wrote {count} scenes to {out}")
+        pairs = predict_batches(model, config, scenes)
+        if options["format"] == "trajnetpp":
+            _write_trajnetpp(config, pairs, options)
+        else:
+            _write_ndjson(pairs, options["out"] or Path("predictions.ndjson"))
+
+
+def _write_ndjson(pairs, out: Path):
+    import torch
+
+    count = 0
+    with open(out, "w") as f:
+        for batch, pred in pairs:
+            probs = torch.softmax(pred.mode_logits, -1).cpu()  # one copy per batch, not one per agent
+            traj, valid = pred.traj.cpu(), pred.pred_valid.cpu()
+            for b, meta in enumerate(batch.meta):
+                agents = [
+                    {"agent": n, "modes": traj[b, n].tolist(), "probabilities": probs[b, n].tolist()}
+                    for n in range(batch.N) if valid[b, n]
+                ]
+                f.write(json.dumps({"scene_id": meta.scene_id, "dataset": meta.dataset, "agents": agents}) + "\n")
+                count += 1
+    typer.echo(f"wrote {count} scenes to {out}")
+
+
+def _write_trajnetpp(config, pairs, options: dict):
+    from socialpose_core.datasets import DataError, parse_data_spec
+    from socialpose_core.datasets.trajnetpp_writer import write_evaluator_files
+
+    name, path = parse_data_spec(config.data)
+    if name != "trajnetpp" or not path:
+        raise DataError(f"--format trajnetpp: the data is {config.data}; expected trajnetpp:PATH")
+    out = options["out"] or Path("predictions")
+    summary = write_evaluator_files(pairs, out, reference=path, split=options["split"], truth_dir=options["truth_out"])
+    for line in summary["skipped"].values():
+        typer.echo(f"skipped {line}", err=True)
+    typer.echo(f"wrote {summary['scenes']} scenes in {len(summary['files'])} files to {out}")
+    if summary["partial"] and not options["truth_out"]:
+        typer.echo(f"{len(summary['partial'])} files were predicted in part: give --truth-out DIR for the ground "
+                   "truth the evaluator needs for them", err=True)
+
+
+@app.command()
+def export(
+    checkpoint: Path = typer.Option(..., help="a checkpoint file, a model folder or zoo:NAME"),
+    format: str = typer.Option("torchscript", "--format", help="torchscript or onnx (onnx needs the onnx extra)"),
+    out: Path = typer.Option(..., help="the file to write (e.g. model.pt or model.onnx)"),
+    agents: int = typer.Option(8, help="agent slots per scene: scenes with fewer are padded, more are refused"),
+    data: Optional[str] = typer.Option(None, help="check on NAME[:PATH]'s test split (default: synthetic scenes "
+                                                  "at the checkpoint's protocol and skeleton)"),
+    data_opt: Optional[List[str]] = DATA_OPT,
+    check_scenes: int = typer.Option(16, help="test scenes the written file is checked on"),
+    atol: float = typer.Option(1e-4, help="the largest difference from the Predictor accepted"),
+):
+    """Write a self-contained TorchScript or ONNX predictor, checked against the Predictor."""
+    with user_errors():
+        from socialpose_core.export import export_checkpoint
+
+        scenes = None
+        if data:
+            _, _, scenes = _model_and_scenes({"checkpoint": checkpoint, "data": data, "data_opt": data_opt,
+                                              "split": "test"}, "cpu")
+        report = export_checkpoint(checkpoint, format, out, num_agents=agents, scenes=scenes,
+                                   check_scenes=check_scenes, atol=atol)
+        typer.echo(report.describe())
+
+
+@app.command()
+def plot(
+    run: Path = typer.Argument(..., help="a run folder (runs/<name>) or one model's folder in it"),
+    out: Optional[Path] = typer.Option(None, help="the PNG to write (default: RUN/curves.png)"),
+):
+    """Draw a run's learning curves (training loss per step, validation ADE per evaluation) to PNG."""
+    with user_errors():
+        from socialpose_core.engine.config import ConfigError
+        from socialpose_core.plots import draw_learning_curves
+
+        try:
+            typer.echo(f"drew {draw_learning_curves(run, path=out)}")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
 
 
 # -- listings ---------------------------------------------------------------------------------------

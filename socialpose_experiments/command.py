@@ -18,6 +18,7 @@ from socialpose_core.cli_support import (
     runtime,
     user_errors,
 )
+from socialpose_core.engine.budgets import budget_help
 from socialpose_experiments import EXPERIMENTS
 
 _NAMES = ", ".join(EXPERIMENTS)
@@ -30,7 +31,7 @@ def experiment(
     print_config: bool = PRINT_CONFIG,
     data: str = typer.Option("synthetic", help="dataset NAME[:PATH] (default: the built-in synthetic crowd)"),
     data_opt: Optional[List[str]] = DATA_OPT,
-    budget: str = typer.Option("small", help="smoke, tiny, small or paper"),
+    budget: str = typer.Option("small", help=budget_help()),
     backbone: Optional[str] = typer.Option(None, "--backbone", "--plugin",
                                            help="the model of the analysis tables (default autobots, else vanilla_lstm)"),
     opt: Optional[List[str]] = typer.Option(None, "--opt", help="experiment option key=value (docs/experiments.md)"),
