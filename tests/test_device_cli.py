@@ -3,22 +3,16 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import attrs
 import pytest
 import torch
+from inprocess_cli import socialpose  # the commands in this process: no torch import per call
 
 from socialpose_core.engine import device as devices
 
 SMOKE = ["--budget", "smoke", "--data-opt", "train=24", "--data-opt", "val=8", "--data-opt", "test=8"]
 NO_CUDA = pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error of a machine without CUDA")
-
-
-def socialpose(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "socialpose_core.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=600)
 
 
 @NO_CUDA

@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import functools
 import json
-import os
 import re
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -36,6 +34,7 @@ from hypothesis import strategies as st
 sys.path.insert(0, str(Path(__file__).parent))  # the readers' own tests write the clean tables
 
 import hostile_strategies as hs  # noqa: E402
+from inprocess_cli import socialpose  # noqa: E402
 from socialpose_core.datasets import load_dataset  # noqa: E402
 
 
@@ -404,7 +403,7 @@ def test_any_option_value_gives_scenes_or_one_line(name, data):
     ("trajnetpp", lambda t: _put(t, _lines(t)[:6] + [_lines(t)[5]] + _lines(t)[6:]), [],
      r"^error: \S+a\.ndjson:7: pedestrian 3 has a second row at frame 0 \(the first is line 6\)"),
     ("csv", lambda t: None, ["frame_step=-2"], r"^error: --data-opt frame_step=-2: expected a finite number > 0$"),
-], ids=["trajnetpp repeated row", "csv frame_step"])  # each a process (~2 s); the other cases: the readers' tests
+], ids=["trajnetpp repeated row", "csv frame_step"])  # the command as main() runs it; the other cases: the readers' tests
 def test_the_cli_prints_one_line_and_exits_2(name, edit, options, expected):
     _, spec, base = READERS[name]
     folder = tempfile.TemporaryDirectory(prefix="hostile-cli-")
@@ -412,9 +411,7 @@ def test_the_cli_prints_one_line_and_exits_2(name, edit, options, expected):
         root = Path(folder.name)
         edit(READERS[name][0](root))
         args = [f"--data-opt={k}={v}" for k, v in base.items()] + [f"--data-opt={o}" for o in options]
-        out = subprocess.run([sys.executable, "-m", "socialpose_core.cli", "datasets", "show", spec.format(root=root),
-                              *args], capture_output=True, text=True, timeout=300,
-                             env={**os.environ, "SOCIALPOSE_CACHE": "off"})
+        out = socialpose("datasets", "show", spec.format(root=root), *args, env={"SOCIALPOSE_CACHE": "off"})
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().split("\n")
     assert len(lines) == 1 and re.search(expected, lines[0]), out.stderr
