@@ -1,6 +1,31 @@
-"""Shared test settings: one torch thread (tiny models run faster on one thread, and a loaded
-2-core machine makes multi-threaded torch spin)."""
+"""Shared test settings.
 
+One torch thread: tiny models run faster on one thread, and a loaded 2-core machine makes
+multi-threaded torch spin (the suite's parallelism is pytest-xdist's processes, one per core).
+
+``@pytest.mark.slow``: an end-to-end check that starts several processes of its own and takes tens
+of CPU seconds (the GPU check's CPU dry run, the two-rank trainings). Skipped unless ``--slow`` is
+given or a ``-m`` expression chooses; CI (.ci/run) passes ``--slow`` and so runs every test.
+"""
+
+import pytest
 import torch
 
 torch.set_num_threads(1)
+
+
+def pytest_addoption(parser):
+    parser.addoption("--slow", action="store_true", help="also run the tests marked slow (CI does)")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: tens of CPU seconds and processes of its own; run with --slow (CI does)")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--slow") or config.getoption("markexpr"):
+        return
+    skip = pytest.mark.skip(reason="slow: run with --slow (CI does)")
+    for item in items:
+        if item.get_closest_marker("slow"):
+            item.add_marker(skip)

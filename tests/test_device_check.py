@@ -21,6 +21,7 @@ def test_unknown_argument_is_exit_2():
     assert out.returncode == 2 and "unknown argument --bogus" in out.stderr
 
 
+@pytest.mark.slow  # every stage of the script, each in processes of its own: ~25 CPU s
 @pytest.mark.skipif(os.environ.get("SOCIALPOSE_SKIP_DRY_RUN") == "1", reason="SOCIALPOSE_SKIP_DRY_RUN=1")
 def test_cpu_dry_run_writes_every_section(tmp_path):
     report = tmp_path / "device.md"

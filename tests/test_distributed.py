@@ -64,6 +64,7 @@ def assert_close(single: dict, dist: dict, tol: float = TOL):
         assert diff.max().item() <= tol, f"{key}: {diff.max().item():.2e}"
 
 
+@pytest.mark.slow  # two ranks and one single process train: ~12 CPU s
 def test_two_ranks_under_torchrun_match_one_process(tmp_path):
     """The engine path (masked MSE, weighted ranks) and a GAN's own training_step (its two optimisers)."""
     proc = subprocess.run([PY, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", __file__,
@@ -74,6 +75,7 @@ def test_two_ranks_under_torchrun_match_one_process(tmp_path):
         assert_close(single, _last(tmp_path / "dist" / backbone))  # written by rank 0
 
 
+@pytest.mark.slow  # two CLI ranks, then the same run in this process: ~15 CPU s
 def test_nproc_command_matches_the_single_process_command(tmp_path):
     from socialpose_core.datasets import parse_options
     from socialpose_core.engine.run import compare
