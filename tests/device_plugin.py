@@ -44,5 +44,7 @@ def pytest_runtest_logreport(report):
     path = os.environ.get("SOCIALPOSE_TEST_REPORT")
     if not path or not (report.when == "call" or report.outcome != "passed"):
         return
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # under pytest-xdist the controller gets every report too
+        return
     with open(path, "a") as f:
         f.write(f"{report.outcome}\t{report.nodeid}\n")
