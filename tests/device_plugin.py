@@ -13,7 +13,12 @@ from __future__ import annotations
 import os
 
 
+_XDIST_WORKER = False
+
+
 def pytest_configure(config):
+    global _XDIST_WORKER
+    _XDIST_WORKER = hasattr(config, "workerinput")  # not the environment: a worker's subprocesses inherit it
     target = os.environ.get("SOCIALPOSE_TEST_DEVICE")
     if not target:
         return
@@ -44,7 +49,7 @@ def pytest_runtest_logreport(report):
     path = os.environ.get("SOCIALPOSE_TEST_REPORT")
     if not path or not (report.when == "call" or report.outcome != "passed"):
         return
-    if os.environ.get("PYTEST_XDIST_WORKER"):  # under pytest-xdist the controller gets every report too
+    if _XDIST_WORKER:  # under pytest-xdist the controller gets every report too
         return
     with open(path, "a") as f:
         f.write(f"{report.outcome}\t{report.nodeid}\n")
