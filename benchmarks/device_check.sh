@@ -113,7 +113,7 @@ else
 fi
 T0=$(date +%s)
 SOCIALPOSE_TEST_DEVICE=$DEVICE SOCIALPOSE_TEST_REPORT=$REPORT PYTHONPATH="$REPO/tests:${PYTHONPATH:-}" \
-  timeout "$LIMIT" "$PY" -m pytest -q -p no:cacheprovider -p device_plugin tests/test_contract.py "${SELECT[@]}" \
+  timeout "$LIMIT" "$PY" -m pytest -q -p no:cacheprovider -o addopts= -p device_plugin tests/test_contract.py "${SELECT[@]}" \
   > "$WORK/contract.log" 2>&1
 STATUS=$?
 "$PY" - "$REPORT" "$STATUS" "$(( $(date +%s) - T0 ))" "$LIMIT" >> "$OUT" <<'PY'

@@ -35,6 +35,7 @@ from __future__ import annotations
 import io
 import os
 import pickle
+import struct
 from typing import Any, BinaryIO, Optional
 
 _BUILTINS = {
@@ -63,6 +64,19 @@ class RestrictedUnpickler(pickle._Unpickler):
     def __init__(self, file: BinaryIO, *, source: str = "<pickle>", encoding: str = "ASCII"):
         super().__init__(file, encoding=encoding)
         self.source = source
+        self._size = len(file.getbuffer()) if isinstance(file, io.BytesIO) else None
+
+    def _load_bytearray8(self):
+        # pickle's own allocates bytearray(length) before reading: 2**40 from a 1 kB file is refused here
+        (length,) = struct.unpack("<Q", self.read(8))
+        if self._size is not None and length > self._size:
+            raise RestrictedPickleError(f"{self.source}: BYTEARRAY8 of {length} bytes in a {self._size}-byte pickle")
+        data = bytearray(length)
+        self.readinto(data)
+        self.append(data)
+
+    dispatch = dict(pickle._Unpickler.dispatch)
+    dispatch[pickle.BYTEARRAY8[0]] = _load_bytearray8
 
     def find_class(self, module: str, name: str):  # noqa: D401 - pickle API
         if module in ("builtins", "__builtin__") and name in _BUILTINS:
