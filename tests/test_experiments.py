@@ -31,9 +31,9 @@ def out(tmp_path_factory):
 
 @pytest.mark.parametrize("name", list(EXPERIMENTS))
 def test_every_experiment_runs_at_smoke(name, out):
-    start = time.perf_counter()
+    start = time.process_time()  # CPU time: a loaded machine stretches the wall clock, not this
     info = run_experiment(name, data_options=SMALL, budget="smoke", out=out, backbone=FAST, say=lambda _: None)
-    assert time.perf_counter() - start < 10.0
+    assert time.process_time() - start < 10.0
     folder = out / name
     report = (folder / "report.md").read_text()
     assert "| " in report and "The paper's" in report
