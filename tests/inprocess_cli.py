@@ -37,8 +37,7 @@ def socialpose(*args: str, cwd: Optional[Path] = None, env: Optional[dict] = Non
     from socialpose_core import cli
 
     if not _registered:  # main() registers these once per process
-        cli._register_builtin_commands()
-        cli._register_plugin_commands()
+        cli.register_plugin_commands()
         _registered = True
     with _working_directory(cwd):
         result = CliRunner().invoke(cli.app, [str(a) for a in args], env=env)
