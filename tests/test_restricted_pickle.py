@@ -123,9 +123,8 @@ def test_sizes_and_memo_indices_do_not_allocate():
 
 def test_bytearray8_length_beyond_the_file_is_refused_before_allocating():
     # pickle's own BYTEARRAY8 allocates bytearray(length) first: 6.5 GB for a mutated 1 kB file
-    import pickle
     import struct
 
-    assert rp.loads(pickle.dumps(bytearray(b"abc"), protocol=5)) == bytearray(b"abc")
+    assert rp.loads(rp.dumps(bytearray(b"abc"), protocol=5)) == bytearray(b"abc")
     with pytest.raises(rp.RestrictedPickleError, match=r"a.p: BYTEARRAY8 of 1099511627776 bytes in a 14-byte"):
         rp.loads(b"\x80\x05\x96" + struct.pack("<Q", 2**40) + b"xx.", source="a.p")
