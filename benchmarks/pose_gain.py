@@ -147,7 +147,7 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "test clips (Bandai; the synthetic crowd's scenes are independent worlds, each its own group) and of "
         "the seeds, never of scenes, since the windows of one clip overlap (benchmarks/stats.py). "
         "Gain: relative change against trajectory only, paired by seed and clip (negative is better), "
-        "'yes' only where its interval excludes 0; 'against constant velocity' the same for the trajectory-only model "
+        "'yes' only where its whole interval is below 0 ('worse': above 0, 'no': it holds 0); 'against constant velocity' the same for the trajectory-only model "
         "against constant velocity (negative: the learned model is better). constant_velocity ignores pose (its rows "
         "are a check).", "",
         "Bandai: 3D from the motion capture; 2D from the bvh reader's virtual camera, placed from each clip's "

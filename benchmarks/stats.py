@@ -127,12 +127,13 @@ def bootstrap_average(rows: list[list[dict]], resamples: int = RESAMPLES, level:
 
 def bootstrap_gain(base: list[dict], other: list[dict], resamples: int = RESAMPLES, level: float = LEVEL,
                    seed: int = BOOTSTRAP_SEED) -> dict:
-    """{gain, low, high, seeds, groups, claimed}: relative change of ``other`` against ``base`` (negative
-    is better), paired by seed (``base[i]`` and ``other[i]`` are one seed's) and by group; ``claimed``
-    only where the interval excludes 0."""
+    """{gain, low, high, seeds, groups, claimed, worse}: relative change of ``other`` against ``base``
+    (negative is better), paired by seed (``base[i]`` and ``other[i]`` are one seed's) and by group;
+    ``claimed`` only where the whole interval is below 0, ``worse`` where it is above."""
     assert len(base) == len(other), "a paired gain needs both models' rows of the same seeds"
     names = sorted({g for s in base for g in s} & {g for s in other for g in s})
-    empty = {"gain": None, "low": None, "high": None, "seeds": len(base), "groups": len(names), "claimed": False}
+    empty = {"gain": None, "low": None, "high": None, "seeds": len(base), "groups": len(names), "claimed": False,
+             "worse": False}
     if not base or not names:
         return empty
     bs, bc = _matrix(base, names)
@@ -142,7 +143,8 @@ def bootstrap_gain(base: list[dict], other: list[dict], resamples: int = RESAMPL
         groups, seeds = _draws(len(names), len(base), resamples, seed)
         ratio = _resampled_means(os_, oc, groups, seeds) / _resampled_means(bs, bc, groups, seeds) - 1
         out["low"], out["high"] = _interval(ratio, level)
-        out["claimed"] = bool(out["low"] > 0 or out["high"] < 0)
+        out["claimed"] = bool(out["high"] < 0)
+        out["worse"] = bool(out["low"] > 0)
     return out
 
 
@@ -155,10 +157,10 @@ def mean_text(summary: dict, digits: int = 2) -> str:
 
 
 def gain_text(summary: dict) -> str:
-    """``-12.3 % [-15.0, -9.1] yes``: yes only where the interval excludes 0."""
+    """``-12.3 % [-15.0, -9.1] yes``: yes only where the interval is below 0, worse where it is above."""
     if summary.get("gain") is None:
         return "–"
     text = f"{summary['gain'] * 100:+.1f} %"
     if summary.get("low") is None:
         return text + " (no interval)"
-    return f"{text} [{summary['low'] * 100:+.1f}, {summary['high'] * 100:+.1f}] {'yes' if summary['claimed'] else 'no'}"
+    return f"{text} [{summary['low'] * 100:+.1f}, {summary['high'] * 100:+.1f}] {'yes' if summary['claimed'] else 'worse' if summary.get('worse') else 'no'}"

@@ -133,8 +133,8 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "the share of scenes whose predicted primary comes within 0.2 m of a neighbour's true path (socialpose_core/metrics.py). Each "
         "figure the mean over the seeds with its 95 % bootstrap interval (1000 resamples of blocks of "
         f"{BLOCK_SCENES} consecutive scenes of each test recording, and of the seeds; benchmarks/stats.py). "
-        "Against constant velocity: the relative ADE change, paired by seed and block, 'yes' where its "
-        "interval excludes 0.", "",
+        "Against constant velocity: the relative ADE change, paired by seed and block (negative: better than "
+        "constant velocity), 'yes' where its whole interval is below 0, 'worse' where it is above, else 'no'.", "",
     ]
     todo = [f"{b}/seed{s}" for s in seeds for b in BACKBONES]
     missing = [k for k in todo if k not in rows.rows]

@@ -49,11 +49,13 @@ def test_a_gain_is_claimed_only_where_its_interval_excludes_zero():
     assert gain["gain"] == pytest.approx(-0.2) and gain["claimed"]
     assert gain["low"] == pytest.approx(-0.2) and gain["high"] == pytest.approx(-0.2)
     assert stats.gain_text(gain).endswith("yes")
+    worse = stats.bootstrap_gain(base, [{g: [s * 1.2, n] for g, (s, n) in seed.items()} for seed in base])
+    assert worse["gain"] == pytest.approx(0.2) and not worse["claimed"] and stats.gain_text(worse).endswith("worse")
     same = stats.bootstrap_gain(base, base)
     assert same["gain"] == 0 and not same["claimed"] and stats.gain_text(same).endswith("no")
     noisy = [{g: [s * rng.uniform(0.7, 1.3), n] for g, (s, n) in seed.items()} for seed in base]
     wide = stats.bootstrap_gain(base, noisy)
-    assert wide["low"] < wide["gain"] < wide["high"] and wide["claimed"] == (wide["low"] > 0 or wide["high"] < 0)
+    assert wide["low"] < wide["gain"] < wide["high"] and wide["claimed"] == (wide["high"] < 0)
 
 
 def test_the_bootstrap_is_deterministic_and_resamples_the_seeds():
