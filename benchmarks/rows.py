@@ -384,7 +384,9 @@ def measure_model(backbone: str, pose: str, data: str, options: dict, budget: st
                          baseline=pose == "none", say=lambda *_: None, progress=clock.progress)
         label = label if label in result.models else next(iter(result.models))  # data without this pose: the note says so
         model, config = result.models[label].model, result.models[label].config
-        steps, stopped = result.models[label].steps, stopped_by(result.models[label].metrics, folder, label)
+        trained = result.models[label]
+        steps = trained.steps
+        stopped = getattr(trained, "stopped_by", None) or stopped_by(trained.metrics, folder, label)
     except RowCapped as capped:
         model, config = best_model(backbone, pose, common, folder / label)
         steps, stopped = int(capped.args[0]), "row_cap"

@@ -166,3 +166,14 @@ def test_a_measured_row_keeps_each_clips_errors_for_the_bootstrap(tmp_path):
     assert row["stopped_by"] is None and rows.stop_text(row) == "fixed budget" and not row["capped"]
     again = rows.measure_model("constant_velocity", "none", f"bvh:{BANDAI}", options, "smoke", 0, tmp_path, "cv")
     assert again["ade"] == row["ade"]  # the same run folder, resumed
+
+
+def test_how_a_row_stopped_is_read_from_the_run_and_named(tmp_path):
+    (tmp_path / "metrics.json").write_text(json.dumps({"pose": {"overall": {}, "training": {"stopped_by": "patience"}}}))
+    assert rows.stopped_by({}, tmp_path, "pose") == "patience"
+    assert rows.stopped_by({"stopped_by": "max_steps"}, tmp_path, "pose") == "max_steps"
+    assert rows.stopped_by({}, tmp_path, "baseline") is None
+    assert rows.stop_text({"stopped_by": "patience", "budget": "converge"}) == "converged (patience)"
+    assert rows.stop_text({"stopped_by": "wall_clock", "budget": "converge"}) == "capped (wall_clock)"
+    assert rows.stop_text({"stopped_by": "row_cap"}) == "capped (row_cap)"
+    assert rows.stop_text({"budget": "converge"}) == "unrecorded"
