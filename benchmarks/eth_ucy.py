@@ -9,9 +9,9 @@ Observe 8, predict 12 at 2.5 fps; ADE/FDE averaged over all agents of the test s
 models with K > 1 modes are reported both by their most likely mode and as the best of their K modes
 per agent (the published protocol; Social-GAN: best of 20). One row of the results
 (benchmarks/results/eth_ucy-<budget>.json) is one trained model, (backbone, left-out scene, seed). A
-killed row resumes its training from its run's checkpoint; ``--row-minutes`` caps a row's wall time
-(counted across resumes): a row that reaches it is scored at its best checkpoint and marked
-'capped'. ``--report-only`` rewrites the Markdown (eth_ucy.md at budget converge, eth_ucy-<budget>.md
+killed row resumes its training from its run's checkpoint; ``--row-minutes`` caps a row's training
+wall time (the trainer's max_seconds, counted across resumes; keep it when resuming): a row that
+reaches it is scored at its best checkpoint and marked 'capped'. ``--report-only`` rewrites the Markdown (eth_ucy.md at budget converge, eth_ucy-<budget>.md
 at others) from the stored rows.
 """
 
@@ -141,9 +141,10 @@ def write(rows: Rows, budget: str, seeds: list[int]):
     todo = [f"{b}/{s}/seed{seed}" for seed in seeds for b in BACKBONES for s in SCENES]
     missing = [k for k in todo if k not in rows.rows]
     notes = ["", "## How each row's training stopped, and its wall time", "",
-             "'converged': validation patience ended it; 'capped': a cap did (`row_cap`: this script's "
-             "`--row-minutes`, scored at the best checkpoint reached); 'fixed budget': a budget without early "
-             "stopping. Wall time counted across resumes.", "", *stops(rows.current())]
+             "'converged': validation patience ended it; 'capped': a cap did (`time`: this script's "
+             "`--row-minutes`, the training's wall-clock cap; `steps`: the budget's step cap), scored at the "
+             "best validation checkpoint reached; 'ran its schedule': the backbone's epochs ran out. Wall time: "
+             "the whole row (reading the data, training, testing), counted across resumes.", "", *stops(rows.current())]
     machines = sorted({machine_text(r) for r in rows.current().values() if "machine" in r})
     if machines:
         notes += ["", "Machine(s): " + "; ".join(machines) + " (shared with other jobs)."]
@@ -166,7 +167,8 @@ def main(argv=None):
     parser.add_argument("--budget", default=DEFAULT_BUDGET)
     parser.add_argument("--seeds", type=seed_list, default=DEFAULT_SEEDS, help="default 0,1,2")
     parser.add_argument("--minutes", type=float, default=40.0, help="start no new row after this long")
-    parser.add_argument("--row-minutes", type=float, default=120.0, help="wall-clock cap of one row")
+    parser.add_argument("--row-minutes", type=float, default=120.0,
+                        help="wall-clock cap of one row's training, counted across resumes; keep it when resuming")
     parser.add_argument("--only", action="append", help="a backbone; repeatable")
     parser.add_argument("--scene", action="append", choices=SCENES, help="a left-out scene; repeatable")
     parser.add_argument("--report-only", action="store_true", help="rewrite the report from the stored rows")

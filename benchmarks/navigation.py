@@ -46,7 +46,8 @@ def train_pair(backbone: str, data: str, budget: str, root: Path, log):
         start = time.perf_counter()
         result = compare(backbone, pose="3d", data=data, budget=budget, seed=0, name=folder.name, root=root,
                          resume=True, say=log, max_test=ALL_SCENES)
-        metrics = {l: {**m.metrics["overall"], "stopped_by": stopped_by(m.metrics, folder, l), "steps": m.steps}
+        metrics = {l: {**m.metrics["overall"], "stopped_by": getattr(m, "stopped_by", None) or stopped_by(m.metrics, folder, l),
+                       "steps": m.steps}
                    for l, m in result.models.items()}
         log(f"trained {folder.name} in {time.perf_counter() - start:.0f} s")
     else:
@@ -183,7 +184,7 @@ def sections(rows: dict) -> list[str]:
                   f"{r['simulated_seconds']:.0f} s. {r['fit']}".rstrip(), "", r["table"], ""]
         if r.get("stopped_by"):
             lines += ["Predictors' training ended by: " + "; ".join(
-                f"{'trajectory only' if l == 'baseline' else '3D pose'} {v or 'its fixed budget'}"
+                f"{'trajectory only' if l == 'baseline' else '3D pose'} {v or 'unrecorded'}"
                 for l, v in r["stopped_by"].items()) + ".", ""]
         lines += [f"- {difference_text(d)}" for d in r.get("differences", [])] + ([""] if r.get("differences") else [])
         if r["gifs"]:

@@ -1,7 +1,7 @@
 """benchmarks/pose_gain.md: every backbone without pose, with 2D and with 3D pose, over seeds, with intervals.
 
     OMP_NUM_THREADS=1 python benchmarks/pose_gain.py [--budget converge] [--seeds 0,1,2] [--minutes 40]
-        [--row-minutes M] [--only NAME] [--data LABEL] [--variant none|2d|2d-random|3d] [--report-only]
+        [--row-minutes M] [--only NAME] [--data LABEL] [--variant none|2d|2d-first|3d] [--report-only]
 
 One row of the results (benchmarks/results/pose_gain-<budget>.json) is one trained model: a
 (dataset, backbone, pose variant, seed); rows already measured are kept, and a killed row resumes its
@@ -10,7 +10,8 @@ row after this long). ``--report-only`` rewrites the Markdown (pose_gain.md at b
 pose_gain-<budget>.md at others) from the stored rows without measuring.
 Data: the synthetic crowd (built in) and the real Bandai walks (../shared/data/bandai-motion-2-train,
 split by clip with a fixed seed, 4 + 12 steps at 5 fps; 2D from the bvh reader's virtual camera, placed
-from each clip's first position or, for "+ 2D (random camera)", at random per clip: ``camera=random``).
+at random per clip (``camera=random``) or, for the control "+ 2D (camera from the first position)",
+from each clip's first position (``camera=first``)).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import stats  # noqa: E402
-from rows import (SHARED_DATA, RowError, Rows, StaleRun, measure_model, report, stop_text,  # noqa: E402
+from rows import (SHARED_DATA, Rows, StaleRun, measure_model, report, stop_text,  # noqa: E402
                   table_errors)
 
 HERE = Path(__file__).resolve().parent
@@ -33,14 +34,16 @@ DATASETS = {  # Bandai first: its rows are the issue's question
     BANDAI: (f"bvh:{SHARED_DATA / 'bandai-motion-2-train'}", {}),
     "synthetic": ("synthetic", {}),
 }
-# variant: (pose, extra data options, the datasets it is measured on)
+# variant: (pose, {dataset label: its extra data options}); a dataset not named is not measured. Bandai's
+# 2D is named explicitly: camera=random (the reader's default, independent of the path) and
+# camera=first (placed from each clip's first position: the choreography shortcut, the control).
 VARIANTS = {
-    "none": ("none", {}, tuple(DATASETS)),
-    "2d": ("2d", {}, tuple(DATASETS)),
-    "2d-random": ("2d", {"camera": "random"}, (BANDAI,)),
-    "3d": ("3d", {}, tuple(DATASETS)),
+    "none": ("none", {BANDAI: {}, "synthetic": {}}),
+    "2d": ("2d", {BANDAI: {"camera": "random"}, "synthetic": {}}),
+    "2d-first": ("2d", {BANDAI: {"camera": "first"}}),
+    "3d": ("3d", {BANDAI: {}, "synthetic": {}}),
 }
-VARIANT_LABEL = {"none": "traj. only", "2d": "+ 2D", "2d-random": "+ 2D (random camera)", "3d": "+ 3D"}
+VARIANT_LABEL = {"none": "traj. only", "2d": "+ 2D", "2d-first": "+ 2D (camera from the first position)", "3d": "+ 3D"}
 DEFAULT_BUDGET = "converge"
 DEFAULT_SEEDS = "0,1,2"
 
@@ -49,10 +52,10 @@ def report_path(budget: str) -> Path:
     return HERE / ("pose_gain.md" if budget == DEFAULT_BUDGET else f"pose_gain-{budget}.md")
 
 
-def measure(backbone: str, variant: str, data: str, options: dict, budget: str, seed: int, root: Path,
-            row_minutes=None) -> dict:
-    pose, extra, _ = VARIANTS[variant]
-    return measure_model(backbone, pose, data, {**options, **extra}, budget, seed, root,
+def measure(backbone: str, variant: str, label: str, budget: str, seed: int, root: Path, row_minutes=None) -> dict:
+    data, options = DATASETS[label]
+    pose, extra = VARIANTS[variant]
+    return measure_model(backbone, pose, data, {**options, **extra[label]}, budget, seed, root,
                          name=f"{backbone}-{variant}-seed{seed}", row_minutes=row_minutes)
 
 
@@ -90,7 +93,7 @@ def order(item):
 
 def table(rows: dict) -> list[str]:
     lines = ["| data | backbone | seeds | test scenes (clips) | traj. only ADE | against constant velocity | + 2D ADE | "
-             "gain | + 2D (random camera) ADE | gain | + 3D ADE | gain | + 3D FDE | gain FDE |",
+             "gain | + 2D (camera from the first position) ADE | gain | + 3D ADE | gain | + 3D FDE | gain FDE |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     found = collect(rows)
     for (data, backbone), variants in sorted(found.items(), key=order):
@@ -98,12 +101,12 @@ def table(rows: dict) -> list[str]:
         cv = found.get((data, "constant_velocity"), {}).get("none", {})
         any_row = next(iter(next(iter(variants.values())).values()))
         groups = len(any_row["groups"]["ade"])
-        seeds = "/".join(str(len(variants.get(v, {}))) for v in VARIANTS if data in VARIANTS[v][2])
+        seeds = "/".join(str(len(variants.get(v, {}))) for v in VARIANTS if data in VARIANTS[v][1])
         cells = [data, backbone, seeds, f"{any_row.get('test_scenes', '–')} ({groups})",
                  stats.mean_text(stats.bootstrap_mean([r["groups"]["ade"] for _, r in sorted(base.items())])),
                  "–" if backbone == "constant_velocity" else stats.gain_text(stats.bootstrap_gain(*paired(base, cv, "ade")))]
-        for variant in ("2d", "2d-random", "3d"):
-            if data not in VARIANTS[variant][2]:
+        for variant in ("2d", "2d-first", "3d"):
+            if data not in VARIANTS[variant][1]:
                 cells += ["n/a", ""]
                 continue
             mine = variants.get(variant, {})
@@ -140,7 +143,7 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         f"stopped; results kept in benchmarks/results/pose_gain-{budget}.json; `--report-only` rewrites this "
         "file from them).", "",
         f"Budget `{budget}` for every model; the pose models and their trajectory-only twins share every "
-        "setting but the pose (and, for the random camera, the 2D data). Every test scene is scored. "
+        "setting but the pose (and, for the two cameras, the 2D data). Every test scene is scored. "
         "ADE/FDE: most likely mode of the primary agent, metres (the GANs' k modes are equally likely, so "
         "theirs is one sample, the first), the mean over the seeds (seeds column: how many of traj. only / "
         "each pose variant are measured) with its 95 % bootstrap interval in brackets: 1000 resamples of the "
@@ -150,17 +153,18 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "'yes' only where its whole interval is below 0 ('worse': above 0, 'no': it holds 0); 'against constant velocity' the same for the trajectory-only model "
         "against constant velocity (negative: the learned model is better). constant_velocity ignores pose (its rows "
         "are a check).", "",
-        "Bandai: 3D from the motion capture; 2D from the bvh reader's virtual camera, placed from each clip's "
-        "first position (`camera=first`), or placed at random per clip, seeded and independent of the path "
-        "(`camera=random`), the control for a shortcut: the clips are choreographed (walk, then turn at a "
-        "set distance from the start mark), so a camera placed from the first position may tell the model "
-        "where the turn comes. Both 2D variants are compared with the same trajectory-only model (the "
+        "Bandai: 3D from the motion capture; 2D from the bvh reader's virtual camera placed at random per clip, "
+        "seeded and independent of the path (`camera=random`, the reader's default), and, as the control for a "
+        "shortcut, placed from each clip's first position (`camera=first`): the clips are choreographed (walk, "
+        "then turn at a set distance from the start mark), so a camera placed from the first position may tell "
+        "the model where the turn comes. Both 2D variants are compared with the same trajectory-only model (the "
         "camera changes only the 2D pose).", "",
     ]
     todo = [key for key, *_ in plan(budget, seeds, known=None)]
     missing = [key for key in todo if key not in rows.rows]
     notes = ["", "## How each training stopped", "", "'converged': validation patience ended it; 'capped': the "
-             "step or wall-clock cap did; 'fixed budget': a budget without early stopping.", "",
+             "step or wall-clock cap did (`time`: the budget's, or `--row-minutes` where the row records one); 'ran its "
+             "schedule': the backbone's epochs ran out first (budgets without patience).", "",
              *stops(rows.current())]
     if missing:
         per_seed = ", ".join(f"seed {s}: {sum(k.endswith(f'/seed{s}') for k in missing)}" for s in seeds)
@@ -181,12 +185,11 @@ def plan(budget: str, seeds: list[int], known, only=None, data_labels=None, vari
             for backbone in BACKBONES:
                 if (known is not None and backbone not in known) or (only and backbone not in only):
                     continue
-                for variant, (_, _, where) in VARIANTS.items():
+                for variant, (_, where) in VARIANTS.items():
                     if label not in where or (variants and variant not in variants):
                         continue
                     folder = None if root is None else root / label.split()[0]
-                    out.append((f"{label}/{backbone}/{variant}/seed{seed}",
-                                (backbone, variant, data, options, budget, seed, folder)))
+                    out.append((f"{label}/{backbone}/{variant}/seed{seed}", (backbone, variant, label, budget, seed, folder)))
     return out
 
 
@@ -206,7 +209,8 @@ def main(argv=None):
     parser.add_argument("--seeds", type=seed_list, default=seed_list(DEFAULT_SEEDS), help="default 0,1,2")
     parser.add_argument("--minutes", type=float, default=40.0, help="start no new row after this long")
     parser.add_argument("--row-minutes", type=float, default=None,
-                        help="wall-clock cap of one row, counted across resumes (default: the budget's own caps)")
+                        help="wall-clock cap of one row's training, counted across resumes (default: the budget's); "
+                             "keep it when resuming")
     parser.add_argument("--only", action="append", help="backbone(s) to measure")
     parser.add_argument("--data", action="append", choices=list(DATASETS), help="dataset label(s) to measure")
     parser.add_argument("--variant", action="append", choices=list(VARIANTS), help="pose variant(s) to measure")
@@ -222,7 +226,7 @@ def main(argv=None):
     todo = []
     for key, arguments in plan(args.budget, args.seeds, get_manager().backbones, args.only, args.data, args.variant,
                                root):
-        data = arguments[2]
+        data = DATASETS[arguments[2]][0]
         if data.startswith("bvh:") and not Path(data[4:]).is_dir():
             print(f"skipping {key}: {data[4:]} is absent")
             continue
@@ -244,7 +248,7 @@ def row_errors():
     from socialpose_core.engine.config import ConfigError
     from socialpose_core.engine.trainer import TrainingError
 
-    return (DataError, ConfigError, TrainingError, StaleRun, RowError)
+    return (DataError, ConfigError, TrainingError, StaleRun)
 
 
 ROW_ERRORS = row_errors

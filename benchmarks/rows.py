@@ -296,20 +296,12 @@ class Deadline:
 READING_MODULES = ("socialpose_core.datasets", "socialpose_core.scene")
 RUN_MARK = "measured_with.json"
 ALL_SCENES = 10**9  # a table scores every test scene, beyond any budget's cap
-# stopped_by values (the trainer's record of what ended a run) that mean a cap, not convergence
-CAP_REASONS = ("steps", "max_steps", "step_cap", "time", "wall_clock", "max_minutes", "time_cap", "row_cap")
+# stopped_by values (engine/stopping.STOPPED_BY) that mean a cap ended the training, not convergence
+CAP_REASONS = ("steps", "time")
 
 
 class StaleRun(RuntimeError):
     """A run folder trained by other code than this: resuming it would report that code's model."""
-
-
-class RowError(RuntimeError):
-    """One row cannot be measured (the message says why); the table goes on with the others."""
-
-
-class RowCapped(Exception):
-    """Raised from the progress callback when a row's wall-clock cap is reached."""
 
 
 def run_digest(backbone: str) -> str:
@@ -338,31 +330,27 @@ def claim_run(folder: Path, digest: str) -> Path:
 
 
 class WallClock:
-    """A row's wall time, kept in its run folder so a killed row resumed later goes on counting;
-    ``progress`` raises RowCapped once ``minutes`` have passed (None: no cap)."""
+    """A row's wall time (training, testing, reading the data), kept in its run folder so that a killed
+    row resumed later goes on counting."""
 
-    def __init__(self, folder: Path, minutes: float | None):
+    def __init__(self, folder: Path):
         self.path = Path(folder) / "wall_seconds.json"
         self.before = json.loads(self.path.read_text())["seconds"] if self.path.is_file() else 0.0
-        self.start, self.minutes, self.saved = time.perf_counter(), minutes, time.perf_counter()
+        self.start = time.perf_counter()
 
     def seconds(self) -> float:
         return self.before + time.perf_counter() - self.start
 
     def save(self):
         self.path.write_text(json.dumps({"seconds": self.seconds()}))
-        self.saved = time.perf_counter()
-
-    def reached(self) -> bool:
-        return self.minutes is not None and self.seconds() > 60 * self.minutes
 
     def progress(self, _label):
+        last = [time.perf_counter()]
+
         def tick(step, total, logs):
-            if time.perf_counter() - self.saved > 30:
+            if time.perf_counter() - last[0] > 30:
                 self.save()
-            if self.reached():
-                self.save()
-                raise RowCapped(step)
+                last[0] = time.perf_counter()
         return tick
 
 
@@ -370,30 +358,28 @@ def measure_model(backbone: str, pose: str, data: str, options: dict, budget: st
                   metrics=("ade", "fde"), block=None, row_minutes: float | None = None) -> dict:
     """Train (or resume) one model on the current code and score every test scene: the overall means,
     each metric's per-group sums for the bootstrap (``stats.group_sums``), steps, wall time and what
-    stopped the training (``stopped_by``; ``capped`` when a cap ended it)."""
+    stopped the training (``stopped_by``; ``capped`` when a cap ended it). ``row_minutes`` replaces the
+    budget's wall-clock cap on training (TrainConfig.max_seconds, counted across resumes: keep it the
+    same when a row is resumed, or the run starts again)."""
     import stats
     from socialpose_core.engine.run import compare
 
     digest = run_digest(backbone)
     folder = claim_run(Path(root) / f"{name}-{digest}", digest)
-    clock = WallClock(folder, row_minutes)
+    clock = WallClock(folder)
     label = "baseline" if pose == "none" else "pose"
-    common = dict(data=data, data_options=dict(options), budget=budget, seed=seed, max_test=ALL_SCENES)
-    try:
-        result = compare(backbone, pose=pose, **common, name=folder.name, root=folder.parent, resume=True,
-                         baseline=pose == "none", say=lambda *_: None, progress=clock.progress)
-        label = label if label in result.models else next(iter(result.models))  # data without this pose: the note says so
-        model, config = result.models[label].model, result.models[label].config
-        trained = result.models[label]
-        steps = trained.steps
-        stopped = getattr(trained, "stopped_by", None) or stopped_by(trained.metrics, folder, label)
-    except RowCapped as capped:
-        model, config = best_model(backbone, pose, common, folder / label)
-        steps, stopped = int(capped.args[0]), "row_cap"
+    cap = {} if row_minutes is None else {"max_seconds": 60 * row_minutes}
+    result = compare(backbone, pose=pose, data=data, data_options=dict(options), budget=budget, seed=seed,
+                     max_test=ALL_SCENES, name=folder.name, root=folder.parent, resume=True,
+                     baseline=pose == "none", say=lambda *_: None, progress=clock.progress, **cap)
+    label = label if label in result.models else next(iter(result.models))  # data without this pose: the note says so
+    trained = result.models[label]
+    stopped = getattr(trained, "stopped_by", None) or stopped_by(trained.metrics, folder, label)
+    values, modes, scenes = scene_values(trained.model, trained.config, data, options, metrics)
     clock.save()
-    values, modes, scenes = scene_values(model, config, data, options, metrics)
     out = {"backbone": backbone, "pose": pose, "seed": seed, "budget": budget, "digest": digest, "run": str(folder),
-           "steps": steps, "stopped_by": stopped, "capped": stopped in CAP_REASONS, "seconds": clock.seconds(),
+           "steps": trained.steps, "best_step": getattr(trained, "best_step", None), "stopped_by": stopped,
+           "capped": stopped in CAP_REASONS, "row_minutes": row_minutes, "seconds": clock.seconds(),
            "modes": modes, "test_scenes": len(scenes)}
     groups = [stats.group_of(s.meta.dataset, s.meta.scene_id, block) for s in scenes]
     for metric, v in values.items():
@@ -405,7 +391,7 @@ def measure_model(backbone: str, pose: str, data: str, options: dict, budget: st
 
 def stopped_by(metrics: dict, folder: Path, label: str):
     """What ended the training, as the trainer recorded it (None where it records nothing)."""
-    for source in (metrics, _json(folder / "metrics.json").get(label, {})):
+    for source in (metrics, *(_json(folder / name).get(label, {}) for name in ("training.json", "metrics.json"))):
         for key in ("stopped_by", "training"):
             value = source.get(key)
             if isinstance(value, dict):
@@ -420,25 +406,6 @@ def _json(path: Path) -> dict:
         return json.loads(path.read_text())
     except (OSError, ValueError):
         return {}
-
-
-def best_model(backbone: str, pose: str, common: dict, folder: Path):
-    """The model of a training stopped by its row cap: its best checkpoint (else its newest)."""
-    from socialpose_core.engine.checkpoint import BEST, Checkpoint, rolling_paths
-    from socialpose_core.engine.config import resolve_config
-    from socialpose_core.engine.run import load_data
-    from socialpose_core.engine.trainer import make_model, resolve_layout, split_scenes
-    from socialpose_core.plugins import get_manager
-
-    config = resolve_config(get_manager().backbone(backbone), pose=pose, budget=common["budget"], data=common["data"],
-                            data_options=common["data_options"], seed=common["seed"], max_test=common["max_test"])
-    config = resolve_layout(config, split_scenes(config, load_data(common["data"], common["data_options"]))["train"])
-    paths = [p for p in [folder / "checkpoints" / BEST, *rolling_paths(folder / "checkpoints")] if p.is_file()]
-    if not paths:
-        raise RowError(f"{folder}: the row cap came before the first checkpoint; raise --row-minutes")
-    model = make_model(config)
-    Checkpoint(paths[0]).restore(model, config=config.to_dict())
-    return model.eval(), config
 
 
 def scene_values(model, config, data: str, options: dict, metrics):
@@ -462,11 +429,13 @@ def table_errors(rows: Rows) -> list[str]:
 
 
 def stop_text(row: dict) -> str:
-    """How a row's training ended: converged (patience), capped (which cap), or its fixed budget."""
+    """How a row's training ended: converged (patience), capped (steps or time), or ran its schedule (epochs)."""
     reason = row.get("stopped_by")
-    if reason is None:
-        return "fixed budget" if row.get("budget") != "converge" else "unrecorded"
-    return f"capped ({reason})" if reason in CAP_REASONS else f"converged ({reason})"
+    if not reason:
+        return "unrecorded"
+    if reason in CAP_REASONS:
+        return f"capped ({reason})"
+    return "converged (patience)" if reason == "patience" else f"ran its schedule ({reason})"
 
 
 def fmt(value, digits: int = 2) -> str:

@@ -9,7 +9,7 @@ never windows of a recording trained on; the other recordings train, and the rea
 validation scenes from them (a seeded tenth: validation only picks the checkpoint). The split is a
 folder of links under runs/ (the data is never copied). One row of the results
 (benchmarks/results/trajnetpp_real-<budget>.json) is one trained model, (backbone, seed); a killed
-row resumes from its run's checkpoint, ``--row-minutes`` caps its wall time. ``--report-only``
+row resumes from its run's checkpoint, ``--row-minutes`` caps its training's wall time. ``--report-only``
 rewrites the Markdown (trajnetpp_real.md at budget converge, trajnetpp_real-<budget>.md at others).
 """
 
@@ -154,7 +154,8 @@ def main(argv=None):
     parser.add_argument("--budget", default=DEFAULT_BUDGET)
     parser.add_argument("--seeds", type=seed_list, default=DEFAULT_SEEDS, help="default 0,1,2")
     parser.add_argument("--minutes", type=float, default=40.0, help="start no new row after this long")
-    parser.add_argument("--row-minutes", type=float, default=120.0, help="wall-clock cap of one row")
+    parser.add_argument("--row-minutes", type=float, default=120.0,
+                        help="wall-clock cap of one row's training, counted across resumes; keep it when resuming")
     parser.add_argument("--only", action="append", help="a backbone; repeatable")
     parser.add_argument("--report-only", action="store_true", help="rewrite the report from the stored rows")
     args = parser.parse_args(argv)

@@ -120,19 +120,13 @@ def test_the_run_digest_follows_the_code_that_reads_the_data(tmp_path, monkeypat
     assert rows.run_digest("constant_velocity") != before
 
 
-def test_the_row_cap_counts_across_resumes_and_stops_the_training(tmp_path):
+def test_a_rows_wall_time_counts_across_resumes(tmp_path):
     (tmp_path / "wall_seconds.json").write_text(json.dumps({"seconds": 119.0}))
-    clock = rows.WallClock(tmp_path, minutes=2)
+    clock = rows.WallClock(tmp_path)
+    clock.progress("baseline")(1, 10, {})
     assert clock.seconds() >= 119.0
-    tick = clock.progress("baseline")
-    with pytest.raises(rows.RowCapped):
-        while True:  # about a second: the cap is 1 s beyond the time already counted
-            tick(1, 10, {})
-    assert json.loads((tmp_path / "wall_seconds.json").read_text())["seconds"] > 120
-    uncapped = rows.WallClock(tmp_path / "new", minutes=None)
-    (tmp_path / "new").mkdir()
-    uncapped.progress("pose")(1, 10, {})
-    assert not uncapped.reached()
+    clock.save()
+    assert rows.WallClock(tmp_path).seconds() >= 119.0
 
 
 def test_the_navigation_difference_is_paired_with_two_standard_errors():
@@ -163,17 +157,19 @@ def test_a_measured_row_keeps_each_clips_errors_for_the_bootstrap(tmp_path):
     assert 1 <= len(clips) <= 12 and all(not "/" in c for c in clips)  # one group per clip, never per window
     assert sum(n for _, n in clips.values()) == row["test_scenes"]
     assert row["ade"] == pytest.approx(sum(s for s, _ in clips.values()) / row["test_scenes"])
-    assert row["stopped_by"] is None and rows.stop_text(row) == "fixed budget" and not row["capped"]
+    assert row["stopped_by"] in ("patience", "steps", "time", "epochs")  # engine/stopping.STOPPED_BY
+    assert row["capped"] == (row["stopped_by"] in rows.CAP_REASONS)
     again = rows.measure_model("constant_velocity", "none", f"bvh:{BANDAI}", options, "smoke", 0, tmp_path, "cv")
     assert again["ade"] == row["ade"]  # the same run folder, resumed
 
 
 def test_how_a_row_stopped_is_read_from_the_run_and_named(tmp_path):
-    (tmp_path / "metrics.json").write_text(json.dumps({"pose": {"overall": {}, "training": {"stopped_by": "patience"}}}))
+    (tmp_path / "training.json").write_text(json.dumps({"pose": {"steps": 40, "stopped_by": "patience"}}))
     assert rows.stopped_by({}, tmp_path, "pose") == "patience"
-    assert rows.stopped_by({"stopped_by": "max_steps"}, tmp_path, "pose") == "max_steps"
+    assert rows.stopped_by({"stopped_by": "steps"}, tmp_path, "pose") == "steps"
     assert rows.stopped_by({}, tmp_path, "baseline") is None
-    assert rows.stop_text({"stopped_by": "patience", "budget": "converge"}) == "converged (patience)"
-    assert rows.stop_text({"stopped_by": "wall_clock", "budget": "converge"}) == "capped (wall_clock)"
-    assert rows.stop_text({"stopped_by": "row_cap"}) == "capped (row_cap)"
-    assert rows.stop_text({"budget": "converge"}) == "unrecorded"
+    assert rows.stop_text({"stopped_by": "patience"}) == "converged (patience)"
+    assert rows.stop_text({"stopped_by": "time"}) == "capped (time)"
+    assert rows.stop_text({"stopped_by": "steps"}) == "capped (steps)"
+    assert rows.stop_text({"stopped_by": "epochs"}) == "ran its schedule (epochs)"
+    assert rows.stop_text({}) == "unrecorded"
