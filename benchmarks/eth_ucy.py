@@ -56,15 +56,17 @@ def measure(backbone, scene, budget, seed, root, row_minutes):
 
 def collect(rows: dict) -> dict:
     """{(backbone, scene): {seed: row}}; a row of the single-seed format before seeds (key
-    backbone/scene, its ade/fde already the best of K for K > 1 modes) reads as seed 0, one group."""
+    backbone/scene, its ade/fde already the best of K for K > 1 modes) reads as seed 0, one group,
+    where that cell has no row of the seeded format."""
     out: dict = {}
     for key, r in rows.items():
         parts = key.split("/")
-        if "error" in r:
-            continue
-        if len(parts) == 3:
+        if len(parts) == 3 and "error" not in r:
             out.setdefault((parts[0], parts[1]), {})[int(parts[2].removeprefix("seed"))] = r
-        elif len(parts) == 2 and "ade" in r:
+    seeded = set(out)  # the two formats are never mixed in one cell
+    for key, r in rows.items():
+        parts = key.split("/")
+        if len(parts) == 2 and "ade" in r and tuple(parts) not in seeded:
             n, prefix = r.get("test_scenes", 1), "min_" if r.get("modes", 1) > 1 else ""
             groups = {f"{prefix}{m}_all": {"all": [r[m] * n, n]} for m in ("ade", "fde")}
             out.setdefault(tuple(parts), {})[0] = {**r, "groups": groups}

@@ -64,14 +64,18 @@ def measure(backbone: str, variant: str, label: str, budget: str, seed: int, roo
 
 def collect(rows: dict) -> dict:
     """{(data, backbone): {variant: {seed: row}}}; a row of the single-seed format before seeds (one
-    key per data/backbone holding none/2d/3d) reads as seed 0 of each variant, without groups."""
+    key per data/backbone holding none/2d/3d) reads as seed 0 of each variant, without groups, where
+    that data and backbone have no row of the seeded format (the two are never mixed)."""
     out: dict = {}
     for key, r in rows.items():
         parts = key.split("/")
         if len(parts) == 4 and "error" not in r:
             data, backbone, variant, seed = parts
             out.setdefault((data, backbone), {}).setdefault(variant, {})[int(seed.removeprefix("seed"))] = r
-        elif len(parts) == 2:
+    seeded = set(out)
+    for key, r in rows.items():
+        parts = key.split("/")
+        if len(parts) == 2 and tuple(parts) not in seeded:
             for variant in ("none", "2d", "3d"):
                 if variant in r:
                     n = r.get("test_scenes", 1)

@@ -173,3 +173,16 @@ def test_how_a_row_stopped_is_read_from_the_run_and_named(tmp_path):
     assert rows.stop_text({"stopped_by": "steps"}) == "capped (steps)"
     assert rows.stop_text({"stopped_by": "epochs"}) == "ran its schedule (epochs)"
     assert rows.stop_text({}) == "unrecorded"
+
+
+def test_a_table_never_mixes_single_seed_rows_with_seeded_ones():
+    import pose_gain
+
+    legacy = {"none": {"ade": 1.0, "fde": 2.0}, "3d": {"ade": 0.5, "fde": 1.0}, "test_scenes": 10}
+    seeded = {"groups": {"ade": {"c1": [3.0, 3]}, "fde": {"c1": [6.0, 3]}}, "test_scenes": 3}
+    rows_ = {"bandai-2 (real)/vanilla_lstm": legacy, "synthetic/vanilla_lstm": legacy,
+             "bandai-2 (real)/vanilla_lstm/none/seed0": seeded}
+    found = pose_gain.collect(rows_)
+    assert set(found[("bandai-2 (real)", "vanilla_lstm")]) == {"none"}  # the seeded rows alone
+    assert set(found[("synthetic", "vanilla_lstm")]) == {"none", "3d"}  # the legacy row, read as seed 0
+    assert found[("synthetic", "vanilla_lstm")]["3d"][0]["groups"]["ade"] == {"all": [5.0, 10]}
