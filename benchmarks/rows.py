@@ -296,8 +296,9 @@ class Deadline:
 READING_MODULES = ("socialpose_core.datasets", "socialpose_core.scene")
 RUN_MARK = "measured_with.json"
 ALL_SCENES = 10**9  # a table scores every test scene, beyond any budget's cap
-# stopped_by values (engine/stopping.STOPPED_BY) that mean a cap ended the training, not convergence
-CAP_REASONS = ("steps", "time")
+# stopped_by values (engine/stopping.STOPPED_BY) that mean a cap ended the training, not convergence;
+# row_cap: a row capped by this file's earlier own --row-minutes (before the trainer's max_seconds)
+CAP_REASONS = ("steps", "time", "row_cap")
 
 
 class StaleRun(RuntimeError):
