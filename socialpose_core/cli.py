@@ -16,7 +16,7 @@ import typer
 
 from socialpose_core.cli_support import (
     CONFIG,
-    DATA,
+    DATA_LIST,
     DATA_OPT,
     DEVICE,
     PRECISION,
@@ -136,7 +136,7 @@ def _check_pose(pose):
 def _print_table(console, result):
     from rich.table import Table
 
-    from socialpose_core.engine.run import table_rows
+    from socialpose_core.engine.run import dataset_table, table_rows
 
     header, rows = table_rows(result)
     table = Table(title=f"{next(iter(result.models.values())).config.backbone} on {result.dataset} ({result.protocol})")
@@ -145,6 +145,14 @@ def _print_table(console, result):
     for r in rows:
         table.add_row(*r)
     console.print(table)
+    per_dataset = dataset_table(result)
+    if per_dataset:
+        table = Table(title="each test split alone")
+        for h in per_dataset[0]:
+            table.add_column(h, justify="left" if h == "dataset" else "right")
+        for r in per_dataset[1]:
+            table.add_row(*r)
+        console.print(table)
     console.print(f"run folder: {result.folder}")
 
 
@@ -161,7 +169,7 @@ TRAINING_OPTIONS = (
     ("plugin", str, typer.Option(DEFAULT_BACKBONE, "--plugin", "--backbone",
                                  help="backbone name (or a plugin with one backbone)")),
     ("pose", str, None),
-    ("data", str, DATA),
+    ("data", List[str], DATA_LIST),
     ("data_opt", Optional[List[str]], DATA_OPT),
     ("budget", str, typer.Option("small", "--budget", help=budget_help())),
     ("name", Optional[str], typer.Option(None, help="run folder name under --out (default: from the options)")),
@@ -284,11 +292,12 @@ def train(ctx, options):
 
 # -- checkpoints: evaluate and predict -------------------------------------------------------------
 
-def _model_and_scenes(options: dict, device):
-    """The model of --checkpoint on ``device`` and the scenes of --split (of its own data unless
-    --data names other data), its layout resolved against them."""
+def _model_and_splits(options: dict, device):
+    """The model of --checkpoint on ``device`` and the split_scenes of its own data (unless --data
+    names other data), its layout resolved against the scenes of --split."""
     import attrs
 
+    from socialpose_core.datasets import join_data_specs
     from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
     from socialpose_core.engine.config import ConfigError
     from socialpose_core.engine.run import load_data
@@ -298,18 +307,29 @@ def _model_and_scenes(options: dict, device):
     split = options["split"]
     if split not in ("train", "val", "test"):
         raise ConfigError(f"--split {split!r}: expected train, val or test")
-    if options["data"]:
-        config = attrs.evolve(config, data=options["data"], data_options=data_options(options["data_opt"]))
-    scenes = split_scenes(config, load_data(config.data, config.data_options))[split]
-    resolve_layout(config, scenes)
-    return config, model.to(device), scenes
+    data = options["data"]
+    if data:
+        data = join_data_specs([data] if isinstance(data, str) else data)
+        config = attrs.evolve(config, data=data, data_options=data_options(options["data_opt"]))
+    dataset = load_data(config.data, config.data_options)
+    if hasattr(dataset, "check_skeletons"):
+        dataset.check_skeletons(config.pose)
+    splits = split_scenes(config, dataset)
+    resolve_layout(config, splits[split])
+    return config, model.to(device), splits
+
+
+def _model_and_scenes(options: dict, device):
+    """The model of --checkpoint on ``device`` and the scenes of --split (every dataset's, in order)."""
+    config, model, splits = _model_and_splits(options, device)
+    return config, model, splits[options["split"]]
 
 
 CHECKPOINT_OPTIONS = (
     ("checkpoint", Path, typer.Option(..., help="a checkpoint file, a model folder (its best checkpoint) or "
                                                 "zoo:NAME (`socialpose zoo`)")),
-    ("data", Optional[str], typer.Option(None, "--data", help="NAME[:PATH] of other data (default: the "
-                                                              "checkpoint's)")),
+    ("data", Optional[List[str]], typer.Option(None, "--data", help="NAME[:PATH] of other data (default: the "
+                                                                    "checkpoint's); repeatable, as for train")),
     ("data_opt", Optional[List[str]], DATA_OPT),
     ("split", str, typer.Option("test", help="train, val or test")),
     ("out", Optional[Path], None),
@@ -329,10 +349,10 @@ PREDICT_OPTIONS = CHECKPOINT_OPTIONS + (
 def evaluate(ctx, options):
     """Evaluate a checkpoint; with its own data and split this reproduces the run's metrics.json."""
     with runtime(options["device"], options["precision"]) as active:
-        from socialpose_core.engine.evaluate import evaluate as run_evaluation
+        from socialpose_core.engine.run import test_metrics
 
-        config, model, scenes = _model_and_scenes(options, active.device)
-        text = json.dumps(run_evaluation(model, config, scenes), indent=2, sort_keys=True)
+        config, model, splits = _model_and_splits(options, active.device)
+        text = json.dumps(test_metrics(model, config, splits, options["split"]), indent=2, sort_keys=True)
         if options["out"]:
             options["out"].write_text(text)
         typer.echo(text)
@@ -377,11 +397,11 @@ def _write_ndjson(pairs, out: Path):
 
 
 def _write_trajnetpp(config, pairs, options: dict):
-    from socialpose_core.datasets import DataError, parse_data_spec
+    from socialpose_core.datasets import DATA_JOIN, DataError, parse_data_spec
     from socialpose_core.datasets.trajnetpp_writer import write_evaluator_files
 
     name, path = parse_data_spec(config.data)
-    if name != "trajnetpp" or not path:
+    if name != "trajnetpp" or not path or DATA_JOIN in config.data:
         raise DataError(f"--format trajnetpp: the data is {config.data}; expected trajnetpp:PATH")
     out = options["out"] or Path("predictions")
     summary = write_evaluator_files(pairs, out, reference=path, split=options["split"], truth_dir=options["truth_out"])

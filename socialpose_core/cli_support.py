@@ -75,6 +75,9 @@ def data_options(pairs) -> dict[str, str]:
 
 
 DATA = typer.Option("synthetic", "--data", help="NAME[:PATH] of a registered dataset (see `socialpose datasets`)")
+DATA_LIST = typer.Option(["synthetic"], "--data", help="NAME[:PATH] of a registered dataset (see `socialpose "
+                         "datasets`); repeatable: several train on the union of their training splits and test on "
+                         "each test split (--data-opt N.key=value reaches the N-th only, docs/training.md)")
 DATA_OPT = typer.Option(None, "--data-opt", help="dataset option key=value (repeatable)")
 DEVICE = typer.Option("auto", "--device", help="auto (CUDA when available), cpu, cuda or cuda:N")
 PRECISION = typer.Option("32", "--precision", help="32, bf16 (autocast; CPU or CUDA) or fp16 (CUDA, with a "
@@ -86,6 +89,8 @@ SEED = typer.Option(0, "--seed", help="seed of data sampling, initialisation and
 
 _FILE_VALUES = "socialpose.config"  # ctx.meta: the --config file's values, by parameter name
 _NOT_IN_FILE = ("config", "print_config")
+# Repeatable options that are plain lists (TOML arrays; flags replace the file's list), not key=value pairs.
+LIST_OPTIONS = ("data",)
 
 
 def _toml_loads(text: str) -> dict:
@@ -125,9 +130,13 @@ def _config_values(ctx, path) -> dict:
         if name not in params:
             raise ValueError(f"unknown key {key!r}; {ctx.info_name} accepts: {', '.join(sorted(params))}")
         param = params[name]
-        if param.multiple:
+        if param.multiple and name in LIST_OPTIONS:
+            value = [value] if isinstance(value, str) else value
+            if not (isinstance(value, list) and value and all(isinstance(v, str) for v in value)):
+                raise ValueError(f"{key} must be a string or a non-empty list of strings")
+        elif param.multiple:
             if isinstance(value, dict):
-                value = [f"{k}={_text(v)}" for k, v in value.items()]
+                value = [f"{k}={_text(v)}" for k, v in _flat_pairs(value)]
             elif not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
                 raise ValueError(f"{key} must be a table of key = value (or a list of \"key=value\" strings)")
         elif isinstance(value, (dict, list)):
@@ -138,6 +147,15 @@ def _config_values(ctx, path) -> dict:
             raise ValueError(f"{key} = {value!r}: {getattr(exc, 'message', exc)}".rstrip(".")) from None
         values[name] = value
     return values
+
+
+def _flat_pairs(table: dict, prefix: str = ""):
+    """(dotted key, value) of a TOML table, its subtables flattened: ``2.seed = 5`` is ("2.seed", 5)."""
+    for key, value in table.items():
+        if isinstance(value, dict):
+            yield from _flat_pairs(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
 
 
 def _text(value) -> str:
@@ -151,7 +169,7 @@ def config_options(ctx: typer.Context, options: dict) -> Optional[dict]:
     from_file = ctx.meta.get(_FILE_VALUES) or {}
     options = dict(options)
     for param in ctx.command.params:
-        if param.multiple and param.name in from_file:
+        if param.multiple and param.name in from_file and param.name not in LIST_OPTIONS:
             if ctx.get_parameter_source(param.name).name == "COMMANDLINE":
                 options[param.name] = [*from_file[param.name], *(options[param.name] or ())]
     if options.get("print_config"):
@@ -168,7 +186,11 @@ def config_toml(ctx: typer.Context, options: dict) -> str:
     for name, value in options.items():
         if name not in params or value is None:
             continue
-        if params[name].multiple:  # key=value pairs; a later pair's key wins, as parse_options reads them
+        if name in LIST_OPTIONS:
+            value = list(value)
+            lines.append(f"{name} = " + (_toml_value(value[0]) if len(value) == 1 else
+                                         "[" + ", ".join(_toml_value(v) for v in value) + "]"))
+        elif params[name].multiple:  # key=value pairs; a later pair's key wins, as parse_options reads them
             pairs = {k.strip(): v.strip() for k, _, v in (str(p).partition("=") for p in value)}
             tables += ["", f"[{name}]", *(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in pairs.items())]
         else:

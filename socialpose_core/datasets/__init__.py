@@ -1,4 +1,9 @@
-"""Dataset plugins: the spec a reader registers, and how ``--data NAME[:PATH]`` is resolved."""
+"""Dataset plugins: the spec a reader registers, and how ``--data NAME[:PATH]`` is resolved.
+
+Several ``--data`` in one run (docs/training.md, "Several datasets"): the config's ``data`` holds
+their specs joined by ``DATA_JOIN``, its ``data_options`` the flat ``--data-opt`` pairs, where
+``N.key`` (the N-th ``--data``, from 1) or ``NAME.key`` (every dataset of that name) reach one
+dataset and a plain ``key`` reaches all of them; ``mix`` is the union's own sampling rule."""
 
 from __future__ import annotations
 
@@ -92,8 +97,141 @@ def option_number(options: dict[str, str], key: str, default, kind=int, *, low=N
     return number
 
 
-def load_dataset(spec: str, options: dict[str, str] | None = None) -> Dataset:
-    """Resolve ``--data NAME[:PATH]`` and ``--data-opt`` pairs through the registered readers."""
+DATA_JOIN = " + "  # between the specs of several --data in a config's ``data``
+MIX_KEY = "mix"  # the union's data option: how its training splits are sampled
+MIX_RULES = {
+    "concat": "every training scene of every dataset once per epoch (default)",
+    "balanced": "each dataset's training scenes cycled to as many as the largest dataset's, so every "
+                "dataset contributes equally per epoch",
+}
+
+
+def split_data_specs(data: str) -> list[str]:
+    """A config's ``data`` as the ``--data`` specs it joins (one for a single dataset)."""
+    return [spec.strip() for spec in data.split(DATA_JOIN)] if DATA_JOIN in data else [data]
+
+
+def join_data_specs(specs) -> str:
+    """Several ``--data`` specs as one config ``data`` (a single spec unchanged)."""
+    specs = [str(s) for s in specs]
+    for spec in specs if len(specs) > 1 else ():
+        if DATA_JOIN in spec:
+            raise DataError(f"--data {spec!r}: with several --data a spec may not contain {DATA_JOIN!r}")
+    return DATA_JOIN.join(specs)
+
+
+def mix_rule(options: dict) -> str:
+    rule = str(options.get(MIX_KEY, "concat"))
+    if rule not in MIX_RULES:
+        raise DataError(f"--data-opt {MIX_KEY}={rule}: expected {' or '.join(MIX_RULES)}")
+    return rule
+
+
+def options_per_dataset(specs: list[str], options: dict) -> list[dict]:
+    """Each spec's reader options out of the flat pairs: ``key`` for all, ``NAME.key`` for the datasets
+    of that name, ``N.key`` for the N-th; the most specific wins, whatever the order (a saved config
+    sorts its keys)."""
+    names = [parse_data_spec(s)[0] for s in specs]
+    out: list[dict] = [{} for _ in specs]
+    layers: list[list] = [[], [], []]  # (targets, key, value): every dataset's, a name's, a position's
+    for key, value in options.items():
+        if key == MIX_KEY:
+            continue
+        prefix, dot, rest = str(key).partition(".")
+        if dot and prefix.isdigit():
+            if not 1 <= int(prefix) <= len(specs):
+                raise DataError(f"--data-opt {key}={value}: there are {len(specs)} --data, numbered from 1")
+            layers[2].append(([int(prefix) - 1], rest, value))
+        elif dot and prefix in names:
+            layers[1].append(([i for i, n in enumerate(names) if n == prefix], rest, value))
+        else:
+            layers[0].append((range(len(specs)), key, value))
+    for targets, key, value in (entry for layer in layers for entry in layer):
+        for i in targets:
+            out[i][key] = value
+    return out
+
+
+def dataset_labels(specs: list[str]) -> list[str]:
+    """Row names of the datasets in tables and metrics.json: the spec, numbered where it repeats."""
+    return [spec if specs.count(spec) == 1 else f"{spec} #{i + 1}" for i, spec in enumerate(specs)]
+
+
+@attrs.define
+class DatasetUnion:
+    """Several datasets of one protocol, read as one: their splits concatenated, each kept by label."""
+
+    parts: dict[str, Dataset]  # label (dataset_labels) -> dataset, in --data order
+    mix: str = "concat"
+
+    @property
+    def name(self) -> str:
+        return DATA_JOIN.join(d.name for d in self.parts.values())
+
+    @property
+    def protocol(self) -> Protocol:
+        return next(iter(self.parts.values())).protocol
+
+    @property
+    def description(self) -> str:
+        return f"the union of {', '.join(self.parts)}"
+
+    train = property(lambda self: self.split("train"))
+    val = property(lambda self: self.split("val"))
+    test = property(lambda self: self.split("test"))
+
+    def split(self, name: str) -> list:
+        return [s for d in self.parts.values() for s in d.split(name)]
+
+    def has_pose(self, kind: str) -> bool:
+        return all(d.has_pose(kind) for d in self.parts.values())
+
+    def pose_kinds(self) -> list[str]:
+        return [k for k in ("3d", "2d") if self.has_pose(k)]
+
+    def check_skeletons(self, pose: str):
+        """Under --pose 2d/3d every dataset must carry the same skeleton (a DataError otherwise)."""
+        if pose == "none":
+            return
+        found = {}
+        for label, d in self.parts.items():
+            scenes = d.train or d.test
+            if scenes:
+                found[label] = getattr(scenes[0].meta, f"skeleton{pose}")
+        found = list(found.items())
+        for b, sb in found[1:]:
+            a, sa = found[0]
+            if sb != sa:
+                raise DataError(f"--pose {pose}: --data {a} has skeleton {sa!r}, --data {b} has {sb!r}; train "
+                                "them together with --pose none, or with pose one skeleton at a time")
+
+
+def check_protocols(parts: dict[str, Dataset]):
+    """The datasets of one run share one protocol; a DataError names the first two that differ."""
+    (first, ref), *rest = parts.items()
+    for label, d in rest:
+        if d.protocol != ref.protocol:
+            raise DataError(f"--data {first} ({ref.protocol.describe()}) and --data {label} "
+                            f"({d.protocol.describe()}) have different protocols; resample them to one with the "
+                            "readers' obs, pred and fps data options (e.g. --data-opt 2.fps=2.5) or train on "
+                            "them separately")
+
+
+def load_dataset(spec: str, options: dict[str, str] | None = None):
+    """Resolve ``--data NAME[:PATH]`` and ``--data-opt`` pairs through the registered readers; a
+    ``spec`` of several (``DATA_JOIN``) gives their ``DatasetUnion``."""
+    specs = split_data_specs(spec)
+    options = dict(options or {})
+    if len(specs) == 1:
+        return _load_one(spec, options)
+    mix = mix_rule(options)
+    loaded = [_load_one(s, o) for s, o in zip(specs, options_per_dataset(specs, options))]
+    parts = dict(zip(dataset_labels(specs), loaded))
+    check_protocols(parts)
+    return DatasetUnion(parts, mix=mix)
+
+
+def _load_one(spec: str, options: dict[str, str]) -> Dataset:
     import os
 
     from socialpose_core.plugins import get_manager

@@ -99,15 +99,27 @@ def _last_written(folder: Path) -> float:
 
 
 def load_data(data: str, options: dict):
+    """The dataset of a config's ``data`` (several specs joined: their DatasetUnion)."""
     from socialpose_core.datasets import load_dataset
 
     return load_dataset(data, options)
 
 
+def test_metrics(model, config: TrainConfig, scenes: dict, split: str = "test") -> dict:
+    """The metrics of ``scenes[split]`` (split_scenes); of several datasets, those of the union with
+    each dataset's own under ``datasets`` (each scored alone: what evaluating on it alone gives)."""
+    from socialpose_core.engine.evaluate import evaluate
+
+    metrics = evaluate(model, config, scenes[split])
+    if "by_dataset" in scenes:
+        metrics["datasets"] = {label: evaluate(model, config, part[split]) for label, part in scenes["by_dataset"].items()}
+    return metrics
+
+
 def compare(
     backbone: str,
     pose: str = "3d",
-    data: str = "synthetic",
+    data="synthetic",
     data_options: Optional[dict] = None,
     budget: str = "small",
     name: Optional[str] = None,
@@ -120,16 +132,20 @@ def compare(
 ) -> RunResult:
     """Train ``backbone`` with ``pose`` (and, with ``baseline``, without), evaluate on the test split.
 
+    ``data`` is a ``--data`` spec or a list of them: several train on the union of their training
+    splits, validate on the union of their val splits and test on each test split (and the union).
+
     ``progress(label)`` returns a per-step callback ``(step, total, logs)`` or None.
     """
+    from socialpose_core.datasets import join_data_specs, parse_data_spec, split_data_specs
     from socialpose_core.engine import distributed
-    from socialpose_core.engine.evaluate import evaluate
     from socialpose_core.plugins import get_manager
 
     dist = distributed.current()  # under torchrun / --nproc: rank 0 names the folder, evaluates and writes
     if dist is not None and not dist.is_main:
         say, progress = (lambda _: None), None
     data_options = dict(data_options or {})
+    data = data if isinstance(data, str) else join_data_specs(data)
     cls = get_manager().backbone(backbone)
     pose_config = resolve_config(cls, pose=pose, budget=budget, data=data, data_options=data_options, **overrides)
     dataset = load_data(data, data_options)
@@ -142,13 +158,16 @@ def compare(
         say(note)
         pose = "none"
         pose_config = attrs.evolve(pose_config, pose="none")
+    if hasattr(dataset, "check_skeletons"):
+        dataset.check_skeletons(pose)
     base_config = attrs.evolve(pose_config, pose="none", joints=None, init_from=None)
     configs = {}
     if pose == "none" or baseline:
         configs["baseline"] = base_config
     if pose != "none":
         configs["pose"] = pose_config
-    slug = re.sub(r"[^A-Za-z0-9_.-]+", "-", f"{cls.name}-{pose}-{data.partition(':')[0]}-{budget}")
+    names = "+".join(parse_data_spec(spec)[0] for spec in split_data_specs(data))
+    slug = re.sub(r"[^A-Za-z0-9_.-]+", "-", f"{cls.name}-{pose}-{names}-{budget}")
     def make_folder():
         folder = run_folder(root, name, slug, resume)
         if resume and not name and folder.exists():
@@ -167,7 +186,7 @@ def compare(
         if not distributed.is_main():
             continue
         tested = time.perf_counter()
-        metrics = evaluate(trained.model, trained.config, scenes["test"])
+        metrics = test_metrics(trained.model, trained.config, scenes)
         seconds = time.perf_counter() - start
         result.models[label] = ModelResult(label, trained.config, metrics, trained.steps, seconds, trained.best_path,
                                            trained.model, stopped_by=trained.stopped_by, best_step=trained.best_step,
@@ -229,6 +248,22 @@ def _group_table(result: RunResult, group: str) -> str:
     return _markdown_table(header, rows)
 
 
+def dataset_table(result: RunResult) -> Optional[tuple[list[str], list[list[str]]]]:
+    """Header and rows of the per-dataset test table (one row per dataset, then the union), or None
+    for a run on one dataset."""
+    labels = list(result.models)
+    first = result.models[labels[0]].metrics
+    if "datasets" not in first:
+        return None
+    names = [POSE_LABEL[result.models[l].config.pose] for l in labels]
+    header = ["dataset", "scenes"] + [f"{m.upper()} ({n})" for m in ("ade", "fde") for n in names]
+    blocks = [(label, [result.models[l].metrics["datasets"][label] for l in labels]) for label in first["datasets"]]
+    blocks.append(("union", [result.models[l].metrics for l in labels]))
+    rows = [[label, str(ms[0]["count"])] + [_fmt(m["overall"].get(k)) for k in ("ade", "fde") for m in ms]
+            for label, ms in blocks]
+    return header, rows
+
+
 def _write_outputs(result: RunResult, test_scenes: list):
     folder = result.folder
     configs = {l: m.config.to_dict() for l, m in result.models.items()}
@@ -249,7 +284,12 @@ def _write_outputs(result: RunResult, test_scenes: list):
     ]
     if result.note:
         lines += [result.note, ""]
-    lines += [_markdown_table(header, rows), "", "## Per trajectory type", "", _group_table(result, "by_traj_type"), "",
+    lines += [_markdown_table(header, rows), ""]
+    per_dataset = dataset_table(result)
+    if per_dataset:
+        lines += ["## Per dataset", "", "Each test split scored alone (the table above: their union).", "",
+                  _markdown_table(*per_dataset), ""]
+    lines += ["## Per trajectory type", "", _group_table(result, "by_traj_type"), "",
               "## Per agent class", "", _group_table(result, "by_agent_class"), "", "## Training", ""]
     for l, m in result.models.items():
         lines.append(f"- {l}: {m.steps} optimiser steps, stopped by {m.stopped_by}, {m.seconds:.1f} s "

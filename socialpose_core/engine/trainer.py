@@ -49,12 +49,30 @@ def select_scenes(scenes: list, cap: Optional[int], seed: int) -> list:
     return [scenes[i] for i in keep]
 
 
-def split_scenes(config: TrainConfig, dataset) -> dict[str, list]:
-    return {
-        "train": select_scenes(dataset.train, config.max_train, config.seed),
-        "val": select_scenes(dataset.val, config.max_val, config.seed + 1),
-        "test": select_scenes(dataset.test, config.max_test, config.seed + 2),
-    }
+def split_scenes(config: TrainConfig, dataset) -> dict:
+    """The train, val and test scenes of a budget's caps. Of several datasets (a DatasetUnion) the
+    caps apply to each one, so its splits are each what it would give alone (under ``by_dataset``,
+    by label); ``train`` follows the union's sampling rule, ``val`` and ``test`` concatenate."""
+    parts = getattr(dataset, "parts", None)
+    if parts is None:
+        return {
+            "train": select_scenes(dataset.train, config.max_train, config.seed),
+            "val": select_scenes(dataset.val, config.max_val, config.seed + 1),
+            "test": select_scenes(dataset.test, config.max_test, config.seed + 2),
+        }
+    by_dataset = {label: split_scenes(config, part) for label, part in parts.items()}
+    out = {name: [s for split in by_dataset.values() for s in split[name]] for name in ("train", "val", "test")}
+    if dataset.mix == "balanced":
+        out["train"] = balanced(split["train"] for split in by_dataset.values())
+    out["by_dataset"] = by_dataset
+    return out
+
+
+def balanced(splits) -> list:
+    """Each list cycled to the length of the longest, concatenated: every dataset as many scenes per epoch."""
+    splits = [s for s in splits if s]
+    most = max((len(s) for s in splits), default=0)
+    return [s[i % len(s)] for s in splits for i in range(most)]
 
 
 def resolve_layout(config: TrainConfig, scenes: list) -> TrainConfig:
