@@ -124,6 +124,8 @@ def test_options_reach_their_dataset():
     assert got == [{"seed": "3", "units": "m"}, {"seed": "1", "obs": "9"}, {"seed": "1", "units": "px"}]
     with pytest.raises(DataError, match="there are 3 --data"):
         options_per_dataset(specs, {"4.seed": "1"})
+    with pytest.raises(DataError, match=r"--data-opt units=px: eth_ucy does not take this option; .* N.units=\.\.\."):
+        options_per_dataset(specs, {"units": "px"}, {"synthetic": {"units"}, "eth_ucy": {"obs"}})
 
 
 def test_the_balanced_rule_gives_every_dataset_as_many_training_scenes():

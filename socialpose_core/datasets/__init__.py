@@ -127,10 +127,11 @@ def mix_rule(options: dict) -> str:
     return rule
 
 
-def options_per_dataset(specs: list[str], options: dict) -> list[dict]:
+def options_per_dataset(specs: list[str], options: dict, accepted: Optional[dict] = None) -> list[dict]:
     """Each spec's reader options out of the flat pairs: ``key`` for all, ``NAME.key`` for the datasets
     of that name, ``N.key`` for the N-th; the most specific wins, whatever the order (a saved config
-    sorts its keys)."""
+    sorts its keys). ``accepted`` (name -> the reader's option keys): a plain key one of the readers
+    refuses is a DataError that says how to reach the others alone."""
     names = [parse_data_spec(s)[0] for s in specs]
     out: list[dict] = [{} for _ in specs]
     layers: list[list] = [[], [], []]  # (targets, key, value): every dataset's, a name's, a position's
@@ -145,6 +146,10 @@ def options_per_dataset(specs: list[str], options: dict) -> list[dict]:
         elif dot and prefix in names:
             layers[1].append(([i for i, n in enumerate(names) if n == prefix], rest, value))
         else:
+            refusing = [n for n in names if accepted and n in accepted and key not in accepted[n]]
+            if refusing:
+                raise DataError(f"--data-opt {key}={value}: {refusing[0]} does not take this option; with several "
+                                f"--data, N.{key}=... (the N-th --data) or NAME.{key}=... reaches only some")
             layers[0].append((range(len(specs)), key, value))
     for targets, key, value in (entry for layer in layers for entry in layer):
         for i in targets:
@@ -224,8 +229,11 @@ def load_dataset(spec: str, options: dict[str, str] | None = None):
     options = dict(options or {})
     if len(specs) == 1:
         return _load_one(spec, options)
+    from socialpose_core.plugins import get_manager
+
     mix = mix_rule(options)
-    loaded = [_load_one(s, o) for s, o in zip(specs, options_per_dataset(specs, options))]
+    accepted = {name: set(spec.options) for name, spec in get_manager().datasets.items()}
+    loaded = [_load_one(s, o) for s, o in zip(specs, options_per_dataset(specs, options, accepted))]
     parts = dict(zip(dataset_labels(specs), loaded))
     check_protocols(parts)
     return DatasetUnion(parts, mix=mix)
