@@ -149,7 +149,7 @@ def _print_table(console, result):
     if per_dataset:
         table = Table(title="each test split alone")
         for h in per_dataset[0]:
-            table.add_column(h, justify="left" if h == "dataset" else "right")
+            table.add_column(h, justify="left" if h == "dataset" else "right", no_wrap=h == "dataset")
         for r in per_dataset[1]:
             table.add_row(*r)
         console.print(table)

@@ -2,7 +2,8 @@
 
 ``user_errors`` turns known mistakes into one line and exit status 2; ``runtime`` computes on
 ``--device`` at ``--precision``; ``DATA``, ``DATA_OPT``, ``DEVICE``, ``PRECISION`` and ``SEED``
-are the options that mean the same in every command, and ``data_options`` reads ``--data-opt``.
+are the options that mean the same in every command, and ``data_options`` reads ``--data-opt``;
+``DATA_LIST`` is a repeatable ``--data`` (several datasets in one run, docs/training.md).
 ``CONFIG`` and ``PRINT_CONFIG`` give a command ``--config FILE.toml`` and ``--print-config``
 (``config_options`` applies them).
 A plugin's ``register_commands`` (docs/plugins.md) builds its commands from these, as

@@ -32,43 +32,48 @@ def one_error_line(result) -> str:
 @pytest.fixture(scope="module")
 def union_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("multi")
-    result = invoke("train", "--budget", "smoke", *TWO, "--out", root, "--name", "u")
+    result = invoke("run", "--budget", "smoke", "--pose", "3d", *TWO, "--out", root, "--name", "u")
     assert result.exit_code == 0, result.output
+    assert "each test split alone" in result.output and "union" in result.output, result.output
     return root / "u"
 
 
-def test_each_test_split_scores_as_it_would_alone(union_run, tmp_path):
-    metrics = json.loads((union_run / "metrics.json").read_text())["baseline"]
+@pytest.mark.parametrize("model", ["baseline", "pose"])
+def test_each_test_split_scores_as_it_would_alone(union_run, tmp_path, model):
+    metrics = json.loads((union_run / "metrics.json").read_text())[model]
     parts = metrics["datasets"]
     assert list(parts) == ["synthetic #1", "synthetic #2"]
     assert [parts[p]["count"] for p in parts] == [8, 6] and metrics["count"] == 14  # the union: both test splits
     alone = {"synthetic #1": SIZES, "synthetic #2": [*SIZES, "--data-opt", "seed=5", "--data-opt", "test=6"]}
     for label, options in alone.items():
         out = tmp_path / "alone.json"
-        result = invoke("evaluate", "--checkpoint", union_run / "baseline", "--data", "synthetic", *options, "--out", out)
+        result = invoke("evaluate", "--checkpoint", union_run / model, "--data", "synthetic", *options, "--out", out)
         assert result.exit_code == 0, result.output
         assert_close_metrics(json.loads(out.read_text()), parts[label])
     assert parts["synthetic #1"]["overall"]["ade"] != parts["synthetic #2"]["overall"]["ade"]  # two data sets
     report = (union_run / "report.md").read_text()
     assert "## Per dataset" in report and "| synthetic #2 | 6 |" in report and "| union | 14 |" in report
+    assert "| dataset | scenes | ADE (trajectory only) | ADE (+ 3D pose) | FDE (trajectory only) |" in report
 
 
-def test_config_records_every_dataset_and_evaluate_reproduces_metrics(union_run, tmp_path):
-    config = json.loads((union_run / "config.json").read_text())["baseline"]
+@pytest.mark.parametrize("model", ["baseline", "pose"])
+def test_config_records_every_dataset_and_evaluate_reproduces_metrics(union_run, tmp_path, model):
+    config = json.loads((union_run / "config.json").read_text())[model]
     assert config["data"] == "synthetic + synthetic"
     assert config["data_options"] == {"train": "24", "val": "8", "test": "8", "2.seed": "5", "2.test": "6"}
     out = tmp_path / "again.json"
-    result = invoke("evaluate", "--checkpoint", union_run / "baseline", "--out", out)
+    result = invoke("evaluate", "--checkpoint", union_run / model, "--out", out)
     assert result.exit_code == 0, result.output
-    assert_close_metrics(json.loads(out.read_text()), json.loads((union_run / "metrics.json").read_text())["baseline"])
+    assert_close_metrics(json.loads(out.read_text()), json.loads((union_run / "metrics.json").read_text())[model])
 
 
 def test_resume_continues_the_union_run(union_run):
     before = json.loads((union_run / "metrics.json").read_text())
-    result = invoke("train", "--budget", "smoke", *TWO, "--out", union_run.parent, "--name", "u", "--resume")
+    result = invoke("run", "--budget", "smoke", "--pose", "3d", *TWO, "--out", union_run.parent, "--name", "u",
+                    "--resume")
     assert result.exit_code == 0, result.output
     assert_close_metrics(json.loads((union_run / "metrics.json").read_text()), before)
-    other = invoke("train", "--budget", "smoke", *TWO, "--data-opt", "2.seed=6", "--out", union_run.parent,
+    other = invoke("run", "--budget", "smoke", "--pose", "3d", *TWO, "--data-opt", "2.seed=6", "--out", union_run.parent,
                    "--name", "u", "--resume")
     assert "a different configuration" in one_error_line(other) and "2.seed" in other.output
 
