@@ -163,3 +163,18 @@ def test_a_config_file_takes_the_list_and_flags_replace_it(tmp_path):
     assert tomllib.loads(invoke("train", "--print-config").output)["data"] == "synthetic"  # one dataset: as before
     config.write_text("data = 3\n")
     assert "data must be a string or a non-empty list of strings" in one_error_line(invoke("train", "--config", config))
+
+
+def test_a_reader_option_resamples_to_one_protocol_and_a_poseless_part_makes_the_run_trajectory_only(tmp_path):
+    table = tmp_path / "table.csv"
+    rows = ["frame,id,x,y"] + [f"{frame},{agent},{0.04 * frame + agent},{agent * 1.5 + 0.001 * frame}"
+                               for agent in range(3) for frame in range(0, 2000, 10)]
+    table.write_text("\n".join(rows) + "\n")
+    two = ["run", "--budget", "smoke", "--data", "synthetic", "--data", f"csv:{table}", "--out", tmp_path / "runs",
+           "--data-opt", "synthetic.train=24", "--data-opt", "synthetic.val=8", "--data-opt", "synthetic.test=8"]
+    line = one_error_line(invoke(*two))
+    assert "(9 + 12 steps at 2.5 fps, m) and --data csv:" in line and "(8 + 12 steps at 2.5 fps, m)" in line
+    result = invoke(*two, "--data-opt", "2.obs=9", "--max-steps", "1")
+    assert result.exit_code == 0, result.output
+    said = result.output.replace("\n", "")  # rich wraps long lines
+    assert f"csv:{table} has no 3d pose: training the trajectory-only model alone" in said

@@ -110,9 +110,12 @@ def test_metrics(model, config: TrainConfig, scenes: dict, split: str = "test") 
     each dataset's own under ``datasets`` (each scored alone: what evaluating on it alone gives)."""
     from socialpose_core.engine.evaluate import evaluate
 
-    metrics = evaluate(model, config, scenes[split])
-    if "by_dataset" in scenes:
-        metrics["datasets"] = {label: evaluate(model, config, part[split]) for label, part in scenes["by_dataset"].items()}
+    parts = scenes.get("by_dataset")
+    if not parts:
+        return evaluate(model, config, scenes[split])
+    # each scene once: a balanced ``train`` repeats the smaller datasets' scenes
+    metrics = evaluate(model, config, [s for part in parts.values() for s in part[split]])
+    metrics["datasets"] = {label: evaluate(model, config, part[split]) for label, part in parts.items()}
     return metrics
 
 
@@ -154,7 +157,9 @@ def compare(
     if pose != "none" and pose not in kinds:
         if kinds:
             raise ConfigError(f"--pose {pose}: {dataset.name} has {' and '.join(kinds)} pose, not {pose}; pass --pose {kinds[0]}")
-        note = f"{dataset.name} has no pose: training the trajectory-only model alone"
+        lacking = [label for label, part in getattr(dataset, "parts", {}).items() if pose not in part.pose_kinds()]
+        note = (f"{', '.join(lacking)} has no {pose} pose" if lacking else f"{dataset.name} has no pose") + \
+            ": training the trajectory-only model alone"
         say(note)
         pose = "none"
         pose_config = attrs.evolve(pose_config, pose="none")
