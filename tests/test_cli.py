@@ -38,6 +38,10 @@ def test_help_is_fast_and_imports_no_torch(tmp_path):
     (["run", "--data", "trajnetpp:/no/such/path", "--budget", "smoke"], "no such file or folder"),
     (["run", "--budget", "huge"], "--budget 'huge'"),
     (["run", "--data-opt", "nonsense=1", "--budget", "smoke"], "--data-opt nonsense"),
+    (["run", "--data", "synthetic", "--data", "synthetic", "--data-opt", "2.units=px", "--budget", "smoke"],
+     "have different protocols"),
+    (["run", "--data", "synthetic", "--data", "synthetic", "--data-opt", "3.seed=1", "--budget", "smoke"],
+     "there are 2 --data"),
     (["evaluate", "--checkpoint", "/no/such.safetensors"], "no such checkpoint"),
 ])
 def test_user_mistakes_give_one_line_and_a_nonzero_exit(args, message, tmp_path):

@@ -85,6 +85,7 @@ def test_experiment_reads_its_options_and_arguments_from_the_file(tmp_path, expe
     ("epochs = 'many'\n", "epochs = 'many': "),
     ("budget = \n", "not valid TOML: "),
     ("data_opt = 3\n", "data_opt must be a table of key = value"),
+    ("data = [1, 2]\n", "data must be a string or a non-empty list of strings"),
 ])
 def test_a_bad_file_is_one_line_naming_the_key(text, message, tmp_path):
     config = tmp_path / "bad.toml"

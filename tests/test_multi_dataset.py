@@ -73,8 +73,8 @@ def test_resume_continues_the_union_run(union_run):
                     "--resume")
     assert result.exit_code == 0, result.output
     assert_close_metrics(json.loads((union_run / "metrics.json").read_text()), before)
-    other = invoke("run", "--budget", "smoke", "--pose", "3d", *TWO, "--data-opt", "2.seed=6", "--out", union_run.parent,
-                   "--name", "u", "--resume")
+    other = invoke("run", "--budget", "smoke", "--pose", "3d", *TWO, "--data-opt", "2.seed=6",
+                   "--out", union_run.parent, "--name", "u", "--resume")
     assert "a different configuration" in one_error_line(other) and "2.seed" in other.output
 
 
