@@ -297,7 +297,7 @@ def _model_and_splits(options: dict, device):
     names other data), its layout resolved against the scenes of --split."""
     import attrs
 
-    from socialpose_core.datasets import join_data_specs
+    from socialpose_core.datasets import check_skeletons, join_data_specs
     from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
     from socialpose_core.engine.config import ConfigError
     from socialpose_core.engine.run import load_data
@@ -312,8 +312,7 @@ def _model_and_splits(options: dict, device):
         data = join_data_specs([data] if isinstance(data, str) else data)
         config = attrs.evolve(config, data=data, data_options=data_options(options["data_opt"]))
     dataset = load_data(config.data, config.data_options)
-    if hasattr(dataset, "check_skeletons"):
-        dataset.check_skeletons(config.pose)
+    check_skeletons(dataset, config.pose)
     splits = split_scenes(config, dataset)
     resolve_layout(config, splits[split])
     return config, model.to(device), splits

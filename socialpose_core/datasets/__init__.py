@@ -194,21 +194,20 @@ class DatasetUnion:
     def pose_kinds(self) -> list[str]:
         return [k for k in ("3d", "2d") if self.has_pose(k)]
 
-    def check_skeletons(self, pose: str):
-        """Under --pose 2d/3d every dataset must carry the same skeleton (a DataError otherwise)."""
-        if pose == "none":
-            return
-        found = {}
-        for label, d in self.parts.items():
-            scenes = d.train or d.test
-            if scenes:
-                found[label] = getattr(scenes[0].meta, f"skeleton{pose}")
-        found = list(found.items())
-        for b, sb in found[1:]:
-            a, sa = found[0]
-            if sb != sa:
-                raise DataError(f"--pose {pose}: --data {a} has skeleton {sa!r}, --data {b} has {sb!r}; train "
-                                "them together with --pose none, or with pose one skeleton at a time")
+
+def check_skeletons(dataset, pose: str):
+    """Under --pose 2d/3d every dataset of a DatasetUnion must carry the same skeleton (a DataError
+    names two that differ); one dataset, or --pose none, passes."""
+    parts = getattr(dataset, "parts", None)
+    if pose == "none" or not parts:
+        return
+    found = [(label, getattr((d.train or d.test)[0].meta, f"skeleton{pose}")) for label, d in parts.items()
+             if d.train or d.test]
+    for b, sb in found[1:]:
+        a, sa = found[0]
+        if sb != sa:
+            raise DataError(f"--pose {pose}: --data {a} has skeleton {sa!r}, --data {b} has {sb!r}; train "
+                            "them together with --pose none, or with pose one skeleton at a time")
 
 
 def check_protocols(parts: dict[str, Dataset]):

@@ -140,7 +140,7 @@ def compare(
 
     ``progress(label)`` returns a per-step callback ``(step, total, logs)`` or None.
     """
-    from socialpose_core.datasets import join_data_specs, parse_data_spec, split_data_specs
+    from socialpose_core.datasets import check_skeletons, join_data_specs, parse_data_spec, split_data_specs
     from socialpose_core.engine import distributed
     from socialpose_core.plugins import get_manager
 
@@ -163,8 +163,7 @@ def compare(
         say(note)
         pose = "none"
         pose_config = attrs.evolve(pose_config, pose="none")
-    if hasattr(dataset, "check_skeletons"):
-        dataset.check_skeletons(pose)
+    check_skeletons(dataset, pose)
     base_config = attrs.evolve(pose_config, pose="none", joints=None, init_from=None)
     configs = {}
     if pose == "none" or baseline:
