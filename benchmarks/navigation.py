@@ -107,7 +107,7 @@ def main():
 
 
 def measure(rows: Rows, args):
-    from socialpose_core.navigation.command import run_navigation
+    from socialpose_navigation.command import run_navigation
     from socialpose_core.predictor import Predictor
 
     log = lambda *a: print(*a, flush=True)  # noqa: E731

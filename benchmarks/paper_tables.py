@@ -57,13 +57,13 @@ ROOT = HERE.parent / "runs" / "paper_tables"
 
 
 def tables() -> list[str]:
-    from socialpose_core.experiments import EXPERIMENTS
+    from socialpose_experiments import EXPERIMENTS
 
     return list(EXPERIMENTS)
 
 
 def run_table(name: str, data_key: str, budget: str, say, backbone=None, options=None) -> dict:
-    from socialpose_core.experiments import run_experiment
+    from socialpose_experiments import run_experiment
 
     data = DATA[data_key][0]
     out = ROOT / data_key
@@ -123,7 +123,7 @@ def _cached(r: dict) -> str:
 
 
 def write(rows: Rows, budget_default: str):
-    from socialpose_core.experiments import EXPERIMENTS
+    from socialpose_experiments import EXPERIMENTS
 
     lines = ["# The paper's tables, regenerated", "",
              "Every table and figure of the Social-Pose paper's experiments (§IV-F to §IV-K), each from its own "
