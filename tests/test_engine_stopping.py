@@ -143,3 +143,19 @@ def test_a_checkpoint_saved_before_the_stopping_fields_existed_resumes(tmp_path,
                     {k: ck.train_state[k] for k in old_position}, optimizers, schedulers)
     resumed = train(old_budget, scenes, tmp_path / "cut", resume=True)
     assert (resumed.steps, resumed.best_val, resumed.stopped_by) == (full.steps, full.best_val, "steps")
+
+
+def test_only_an_improvement_beyond_the_margin_resets_the_patience():
+    from socialpose_core.engine.stopping import MIN_IMPROVEMENT, new_position, record_validation
+
+    state = new_position()
+    assert record_validation(state, 1.0, patience=2) and state["stale"] == 0
+    # a drift below the margin is kept as the best weights but does not reset the count
+    assert record_validation(state, 1.0 - MIN_IMPROVEMENT / 2, patience=2)
+    assert state["stale"] == 1 and state["best_val"] == 1.0 - MIN_IMPROVEMENT / 2
+    assert not record_validation(state, 1.2, patience=2)
+    assert state["stale"] == 2 and state["stopped_by"] == "patience"
+    fresh = new_position()
+    record_validation(fresh, 1.0, patience=2)
+    record_validation(fresh, 0.99, patience=2)  # 1 % better: a real improvement
+    assert fresh["stale"] == 0

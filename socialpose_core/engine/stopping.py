@@ -19,6 +19,9 @@ STOPPED_BY = ("patience", "steps", "time", "epochs")
 VAL_SHARE = 0.05
 FORWARD_SHARE = 1 / 3
 MIN_INTERVAL = 20
+# Patience counts validations that do not beat the best by this relative margin: once the
+# learning rate has decayed, val ADE drifts by 1e-4 and would reset the count for ever.
+MIN_IMPROVEMENT = 1e-3
 
 
 def validation_interval(config, val_scenes: int) -> Optional[int]:
@@ -56,12 +59,13 @@ def check_position(state: dict, fail) -> dict:
 
 
 def record_validation(state: dict, value: float, patience: Optional[int]) -> bool:
-    """Count a validation of ``value``; True when it is the best so far (the caller keeps its weights)."""
-    improved = state["best_val"] is None or value < state["best_val"]
+    """Count a validation of ``value``; True when it is the best so far (the caller keeps its weights).
+    Only a value MIN_IMPROVEMENT below the best resets the patience."""
+    best = state["best_val"]
+    improved = best is None or value < best
     if improved:
-        state["best_val"], state["best_step"], state["stale"] = value, state["step"], 0
-    else:
-        state["stale"] += 1
+        state["best_val"], state["best_step"] = value, state["step"]
+    state["stale"] = 0 if best is None or value < best * (1 - MIN_IMPROVEMENT) else state["stale"] + 1
     if patience is not None and state["stale"] >= patience and state["stopped_by"] is None:
         state["stopped_by"] = "patience"
     return improved
