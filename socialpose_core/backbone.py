@@ -165,12 +165,18 @@ class Backbone:
     train_defaults: ClassVar[TrainDefaults] = TrainDefaults()
     description: ClassVar[str] = ""
 
+    width_field: ClassVar[Optional[str]] = None
+    """The config field that sets both ``traj_width`` and ``model_width`` of an instance (AutoBots
+    and EqMotion keep their ``hidden`` width through the fusion)."""
+
     def __init__(self, config=None, **overrides):
         if config is None:
             config = self.Config(**overrides)
         elif overrides:
             config = attrs.evolve(config, **overrides)
         self.config = config
+        if self.width_field:
+            self.model_width = getattr(config, self.width_field)
 
     @classmethod
     def from_dict(cls, values: dict, smoke: bool = False) -> "Backbone":
@@ -193,6 +199,8 @@ class Backbone:
     # -- widths the adapter reads ---------------------------------------------------------
     def traj_width(self) -> int:
         """Width of the sequence encoder's Features (H_traj)."""
+        if self.width_field:
+            return getattr(self.config, self.width_field)
         raise NotImplementedError
 
     model_width: ClassVar[Optional[int]] = None

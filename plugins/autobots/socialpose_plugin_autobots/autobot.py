@@ -512,7 +512,8 @@ class AutoBots(Backbone):
     name = "autobots"
     kind = "interleaved"
     Config = AutoBotsConfig
-    model_width = 128  # the default; an instance follows its config's hidden width
+    model_width = 128  # the default; an instance takes its config's (width_field)
+    width_field = "hidden"
     # the smoke model keeps the 128 width (the contract checks model_width) and shrinks the rest
     smoke_config = {"heads": 4, "tx_hidden": 64, "temporal_depth": 1, "decoder_layers": 1, "modes": 3, "dropout": 0.0}
     # lr 7.5e-4, x0.5 every 10 epochs, batch 64: paper §IV-D (README.md:54 ``--learning-rate 0.00075
@@ -522,13 +523,6 @@ class AutoBots(Backbone):
     train_defaults = TrainDefaults(lr=7.5e-4, lr_step=10, lr_gamma=0.5, batch_size=64, epochs=150,
                                    weight_decay=0.0, grad_clip=5.0)
     description = "AutoBot-Joint: temporal + social attention, learned-query decoder, K scene-level modes"
-
-    def __init__(self, config=None, **overrides):
-        super().__init__(config, **overrides)
-        self.model_width = self.config.hidden
-
-    def traj_width(self) -> int:
-        return self.config.hidden
 
     def neighbour_rule(self) -> NeighbourRule:
         """The reference's TrajNet++ scenes: the ``nearest`` agents by closest approach (primary included)."""

@@ -376,7 +376,8 @@ class EqMotion(Backbone):
     Config = EqMotionConfig
     # with pose the adapter projects hidden + d_pose back to hidden: the graph layers and the K
     # heads keep their size (an instance follows its config's hidden width)
-    model_width = 64
+    model_width = 64  # the default; an instance takes its config's (width_field)
+    width_field = "hidden"
     # the smoke model keeps the hidden width (the contract checks model_width) and shrinks the rest
     smoke_config = {"channels": 8, "feature_layers": 1, "modes": 3}
     # lr 1e-3: main_eth_diverse.py:111-114 (5e-4 on hotel only; the --lr default is overwritten);
@@ -386,13 +387,6 @@ class EqMotion(Backbone):
     train_defaults = TrainDefaults(lr=1e-3, lr_step=10, lr_gamma=1.0, batch_size=100, epochs=60,
                                    weight_decay=1e-12, grad_clip=None)
     description = "EqMotion: equivariant feature learning with interaction reasoning and K prediction heads"
-
-    def __init__(self, config=None, **overrides):
-        super().__init__(config, **overrides)
-        self.model_width = self.config.hidden
-
-    def traj_width(self) -> int:
-        return self.config.hidden
 
     def build_sequence_encoder(self, widths, interaction=None):
         return InvariantEncoder(self.config, widths.obs_len)
