@@ -1,136 +1,192 @@
-"""benchmarks/eth_ucy.md: the ETH/UCY leave-one-out protocol, trajectory only, beside published figures.
+"""benchmarks/eth_ucy.md: the ETH/UCY leave-one-out protocol, trajectory only, over seeds, beside published figures.
 
-    OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py [--budget small] [--minutes 40] [--only NAME] [--scene NAME]
-                                           [--report-only]
+    OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py [--budget converge] [--seeds 0,1,2] [--minutes 40]
+        [--row-minutes 120] [--only NAME] [--scene NAME] [--report-only]
 
 ``--only`` and ``--scene`` (each repeatable) pick rows, so two processes can fill one table.
 
 Observe 8, predict 12 at 2.5 fps; ADE/FDE averaged over all agents of the test scenes (as published);
-multimodal models report the best of their K modes per agent (Social-GAN: best of 20). Resumes per
-row from benchmarks/results/eth_ucy-<budget>.json; ``--report-only`` rewrites the Markdown from it.
+models with K > 1 modes are reported both by their most likely mode and as the best of their K modes
+per agent (the published protocol; Social-GAN: best of 20). One row of the results
+(benchmarks/results/eth_ucy-<budget>.json) is one trained model, (backbone, left-out scene, seed). A
+killed row resumes its training from its run's checkpoint; ``--row-minutes`` caps a row's wall time
+(counted across resumes): a row that reaches it is scored at its best checkpoint and marked
+'capped'. ``--report-only`` rewrites the Markdown (eth_ucy.md at budget converge, eth_ucy-<budget>.md
+at others) from the stored rows.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from rows import SHARED_DATA, Rows, fmt, report  # noqa: E402
+import stats  # noqa: E402
+from rows import SHARED_DATA, Rows, machine_text, measure_model, report, stop_text, table_errors  # noqa: E402
 
+HERE = Path(__file__).resolve().parent
 SCENES = ["eth", "hotel", "univ", "zara1", "zara2"]
-BACKBONES = ["constant_velocity", "vanilla_lstm", "social_lstm", "directional_lstm", "social_gan",
-             "autobots", "trajectory_transformer", "eqmotion"]
-# Social-GAN paper (Gupta et al. 2018), Table 1, 8 + 12, averages over the five scenes.
+BACKBONES = ["constant_velocity", "autobots", "vanilla_lstm", "social_lstm", "directional_lstm", "social_gan",
+             "trajectory_transformer", "eqmotion"]
+# Averages over the five scenes, 8 + 12: Social-GAN paper (Gupta et al. 2018) Table 1; Transformer TF
+# (Giuliari et al. 2020) Table 1.
 PUBLISHED = {
     "vanilla_lstm": ("LSTM", 0.70, 1.52),
     "social_lstm": ("S-LSTM", 0.72, 1.54),
     "social_gan": ("S-GAN best of 20", 0.58, 1.18),
+    "trajectory_transformer": ("Transformer TF", 0.54, 1.17),
 }
-SEED = 0
-ALL_SCENES = 10**9  # the published protocol tests on every test scene, beyond the budget's cap
+METRICS = ("ade_all", "fde_all", "min_ade_all", "min_fde_all")
+BLOCK_FRAMES = 800  # bootstrap blocks: 80 steps (32 s) of a recording, four windows' length
+DEFAULT_BUDGET = "converge"
+DEFAULT_SEEDS = "0,1,2"
 
 
-def measure(backbone, scene, budget, root):
-    from socialpose_core.engine.run import compare
-
-    start = time.perf_counter()
-    result = compare(backbone, pose="none", data=f"eth_ucy:{SHARED_DATA / 'eth-ucy'}", data_options={"test": scene},
-                     budget=budget, seed=SEED, name=f"{backbone}-{scene}", root=root, resume=True, say=lambda *_: None,
-                     max_test=ALL_SCENES)
-    m = result.models["baseline"].metrics
-    o = m["overall"]
-    multimodal = m.get("modes", 1) > 1
-    return {"ade": o["min_ade_all"] if multimodal else o["ade_all"], "fde": o["min_fde_all"] if multimodal else o["fde_all"],
-            "modes": m.get("modes", 1), "test_scenes": m["count"], "seconds": time.perf_counter() - start,
-            "epochs": epochs(backbone, budget)}
+def report_path(budget: str) -> Path:
+    return HERE / ("eth_ucy.md" if budget == DEFAULT_BUDGET else f"eth_ucy-{budget}.md")
 
 
-def epochs(backbone: str, budget: str) -> str:
-    """Passes over the kept training scenes (every leave-one-out training split has more than the cap)."""
-    from socialpose_core.engine.budgets import get_budget
-    from socialpose_core.plugins import get_manager
-
-    b, cls = get_budget(budget), get_manager().backbone(backbone)
-    if backbone == "constant_velocity":
-        return "–"
-    if b.max_steps is None or b.max_train is None:
-        return str(cls.train_defaults.epochs)
-    return f"{b.max_steps * cls.train_defaults.batch_size / b.max_train:.1f}"
+def measure(backbone, scene, budget, seed, root, row_minutes):
+    return measure_model(backbone, "none", f"eth_ucy:{SHARED_DATA / 'eth-ucy'}", {"test": scene}, budget, seed, root,
+                         name=f"{backbone}-{scene}-seed{seed}", metrics=METRICS, block=BLOCK_FRAMES,
+                         row_minutes=row_minutes)
 
 
-def write(rows: Rows, budget: str):
+def collect(rows: dict) -> dict:
+    """{(backbone, scene): {seed: row}}; a row of the single-seed format before seeds (key
+    backbone/scene, its ade/fde already the best of K for K > 1 modes) reads as seed 0, one group."""
+    out: dict = {}
+    for key, r in rows.items():
+        parts = key.split("/")
+        if "error" in r:
+            continue
+        if len(parts) == 3:
+            out.setdefault((parts[0], parts[1]), {})[int(parts[2].removeprefix("seed"))] = r
+        elif len(parts) == 2 and "ade" in r:
+            n, prefix = r.get("test_scenes", 1), "min_" if r.get("modes", 1) > 1 else ""
+            groups = {f"{prefix}{m}_all": {"all": [r[m] * n, n]} for m in ("ade", "fde")}
+            out.setdefault(tuple(parts), {})[0] = {**r, "groups": groups}
+    return out
+
+
+def cell(seeds: dict, metric: str) -> str:
+    per_seed = [r["groups"][metric] for _, r in sorted(seeds.items()) if metric in r.get("groups", {})]
+    return stats.mean_text(stats.bootstrap_mean(per_seed)).split(" [")[0] if per_seed else "–"
+
+
+def average(by_scene: dict, metric: str) -> str:
+    rows = [[r["groups"][metric] for _, r in sorted(by_scene[s].items()) if metric in r.get("groups", {})]
+            for s in SCENES if s in by_scene]
+    if len(rows) < len(SCENES) or any(not r for r in rows):
+        return "(partial)"
+    return stats.mean_text(stats.bootstrap_average(rows))
+
+
+def table(rows: dict) -> list[str]:
+    lines = ["| backbone | modes | seeds | " + " | ".join(SCENES) + " | average ADE | average FDE | "
+             "published (ADE / FDE) |", "|---|---|---|" + "---|" * (len(SCENES) + 3)]
+    found = collect(rows)
+    for backbone in BACKBONES:
+        by_scene = {s: found[(backbone, s)] for s in SCENES if (backbone, s) in found}
+        if not by_scene:
+            continue
+        modes = max(r.get("modes", 1) for seeds in by_scene.values() for r in seeds.values())
+        seeds = "/".join(str(len(by_scene.get(s, {}))) for s in SCENES)
+        kinds = [("", "most likely")] + ([("min_", f"best of {modes}")] if modes > 1 else [])
+        for prefix, label in kinds:
+            ade, fde = f"{prefix}ade_all", f"{prefix}fde_all"
+            cells = [f"{cell(by_scene[s], ade)} / {cell(by_scene[s], fde)}" if s in by_scene else "–" for s in SCENES]
+            pub = PUBLISHED.get(backbone)
+            published = f"{pub[0]}: {pub[1]:.2f} / {pub[2]:.2f}" if pub and (modes == 1 or prefix) else "–"
+            name = backbone if modes == 1 else f"{backbone} ({label})"
+            lines.append(f"| {name} | {modes} | {seeds} | " + " | ".join(cells)
+                         + f" | {average(by_scene, ade)} | {average(by_scene, fde)} | {published} |")
+    return lines
+
+
+def stops(rows: dict) -> list[str]:
+    lines = ["| backbone | left-out scene | per seed: how it stopped, optimiser steps, wall time |", "|---|---|---|"]
+    found = collect(rows)
+    for backbone in BACKBONES:
+        for scene in SCENES:
+            seeds = found.get((backbone, scene))
+            if not seeds or backbone == "constant_velocity":
+                continue
+            each = "; ".join(f"seed {s}: {stop_text(r)}, {r.get('steps', '–')} steps, "
+                             f"{(r.get('seconds') or 0) / 60:.0f} min" for s, r in sorted(seeds.items()))
+            lines.append(f"| {backbone} | {scene} | {each} |")
+    return lines
+
+
+def write(rows: Rows, budget: str, seeds: list[int]):
     lines = [
         "# ETH/UCY leave-one-out, trajectory only", "",
-        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py --budget {budget}` (resumes per row; "
-        f"`--report-only` rewrites this file from benchmarks/results/eth_ucy-{budget}.json).", "",
-        f"Budget `{budget}` (optimiser steps and training scenes capped, see docs/design.md), "
-        f"seed {SEED}; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over all agents of all test scenes; "
-        "models with K > 1 modes report each agent's best of K. Data: ../shared/data/eth-ucy "
+        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py --budget {budget} --seeds "
+        f"{','.join(map(str, seeds))} --minutes 60 --row-minutes 120` (one row per trained model, resumed "
+        f"where it stopped; `--report-only` rewrites this file from benchmarks/results/eth_ucy-{budget}.json).", "",
+        f"Budget `{budget}`; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over all agents of all test "
+        "scenes, each cell the mean over the seeds (seeds column: how many are measured per left-out scene); "
+        "models with K > 1 modes on two lines, their most likely mode and each agent's best of K (the "
+        "published protocol). Averages: the mean of the five scenes with its 95 % bootstrap interval "
+        f"(1000 resamples of blocks of {BLOCK_FRAMES} frames, {BLOCK_FRAMES // 25} s, of each test recording, "
+        "and of the seeds; each scene resampled on its own; benchmarks/stats.py). Data: ../shared/data/eth-ucy "
         "(as redistributed by the Social-GAN authors).", "",
         "Each window of a recording gives one scene per pedestrian fully seen over it (its primary), with the "
         "others seen at its last observed step; a scene's ADE is the mean over all its agents with a known "
         "future and the table averages the scenes, so a window counts once per fully seen pedestrian, as the "
-        "published figures count every agent of every window. Epochs: passes over the training scenes the "
-        "budget keeps (optimiser steps × batch / training scenes).", "",
+        "published figures count every agent of every window.", "",
     ]
-    notes = []
-    missing = [f"{b}/{s}" for b in BACKBONES for s in SCENES if f"{b}/{s}" not in rows.rows]
+    todo = [f"{b}/{s}/seed{seed}" for seed in seeds for b in BACKBONES for s in SCENES]
+    missing = [k for k in todo if k not in rows.rows]
+    notes = ["", "## How each row's training stopped, and its wall time", "",
+             "'converged': validation patience ended it; 'capped': a cap did (`row_cap`: this script's "
+             "`--row-minutes`, scored at the best checkpoint reached); 'fixed budget': a budget without early "
+             "stopping. Wall time counted across resumes.", "", *stops(rows.current())]
+    machines = sorted({machine_text(r) for r in rows.current().values() if "machine" in r})
+    if machines:
+        notes += ["", "Machine(s): " + "; ".join(machines) + " (shared with other jobs)."]
     if missing:
-        notes += ["", f"Not measured yet ({len(missing)} rows; rerun the command to continue): " + ", ".join(missing) + "."]
-    seconds = [r["seconds"] for r in rows.rows.values() if "seconds" in r]
-    if seconds:
-        notes += ["", f"Wall time per measured row: {min(seconds):.0f}–{max(seconds):.0f} s on a shared, loaded machine."]
+        notes += ["", f"Not measured yet: {len(missing)} of the {len(todo)} rows at seeds "
+                  f"{','.join(map(str, seeds))}; rerun the command to continue."]
+    notes += table_errors(rows)
     lines += report(rows, table, notes)
-    (Path(__file__).resolve().parent / "eth_ucy.md").write_text("\n".join(lines) + "\n")
+    report_path(budget).write_text("\n".join(lines) + "\n")
 
 
-def table(rows: dict) -> list[str]:
-    lines = ["| backbone | epochs | " + " | ".join(SCENES) + " | average | published (Social-GAN Table 1) |",
-             "|---|---|" + "---|" * (len(SCENES) + 2)]
-    for backbone in BACKBONES:
-        cells, ades, fdes, passes = [], [], [], set()
-        for scene in SCENES:
-            r = rows.get(f"{backbone}/{scene}")
-            if r is None:
-                cells.append("–")
-                continue
-            cells.append(f"{fmt(r['ade'])} / {fmt(r['fde'])}")
-            ades.append(r["ade"])
-            fdes.append(r["fde"])
-            passes.add(r.get("epochs", "unrecorded"))
-        if not ades:
-            continue
-        avg = f"{sum(ades) / len(ades):.2f} / {sum(fdes) / len(fdes):.2f}" if len(ades) == len(SCENES) else "(partial)"
-        pub = PUBLISHED.get(backbone)
-        lines.append(f"| {backbone} | {' or '.join(sorted(passes))} | " + " | ".join(cells) + f" | {avg} | "
-                     + (f"{pub[0]}: {pub[1]:.2f} / {pub[2]:.2f}" if pub else "–") + " |")
-    return lines
+def seed_list(text: str) -> list[int]:
+    from pose_gain import seed_list as parse
+
+    return parse(text)
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--budget", default="small")
-    parser.add_argument("--minutes", type=float, default=40.0)
+    parser.add_argument("--budget", default=DEFAULT_BUDGET)
+    parser.add_argument("--seeds", type=seed_list, default=DEFAULT_SEEDS, help="default 0,1,2")
+    parser.add_argument("--minutes", type=float, default=40.0, help="start no new row after this long")
+    parser.add_argument("--row-minutes", type=float, default=120.0, help="wall-clock cap of one row")
     parser.add_argument("--only", action="append", help="a backbone; repeatable")
     parser.add_argument("--scene", action="append", choices=SCENES, help="a left-out scene; repeatable")
-    parser.add_argument("--report-only", action="store_true", help="rewrite eth_ucy.md from the stored rows")
-    args = parser.parse_args()
+    parser.add_argument("--report-only", action="store_true", help="rewrite the report from the stored rows")
+    args = parser.parse_args(argv)
+    rows = Rows(f"eth_ucy-{args.budget}")
     if args.report_only:
-        return write(Rows(f"eth_ucy-{args.budget}"), args.budget)
+        return write(rows, args.budget, args.seeds)
     if not (SHARED_DATA / "eth-ucy").is_dir():
         sys.exit(f"{SHARED_DATA / 'eth-ucy'} is absent")
+    from pose_gain import ROW_ERRORS, check_budget
     from socialpose_core.plugins import get_manager
 
+    check_budget(parser, args.budget)
     known = get_manager().backbones
     root = Path("runs") / "benchmarks" / f"eth_ucy-{args.budget}"
-    todo = [(f"{backbone}/{scene}", (backbone, scene, args.budget, root)) for backbone in BACKBONES for scene in SCENES
+    todo = [(f"{backbone}/{scene}/seed{seed}", (backbone, scene, args.budget, seed, root, args.row_minutes))
+            for seed in args.seeds for backbone in BACKBONES for scene in SCENES
             if backbone in known and not (args.only and backbone not in args.only)
             and not (args.scene and scene not in args.scene)]
-    Rows(f"eth_ucy-{args.budget}").fill(todo, measure, lambda rows: write(rows, args.budget), args.minutes)
+    rows.fill(todo, measure, lambda r: write(r, args.budget, args.seeds), args.minutes, errors=ROW_ERRORS)
 
 
 if __name__ == "__main__":

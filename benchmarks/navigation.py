@@ -1,15 +1,18 @@
 """benchmarks/navigation.md: robot crowd navigation (paper §IV-K) with and without (pose) prediction.
 
-    OMP_NUM_THREADS=1 python benchmarks/navigation.py [--budget tiny] [--episodes 300] [--backbone vanilla_lstm]
-                                              [--report-only]
+    OMP_NUM_THREADS=1 python benchmarks/navigation.py [--backbone autobots] [--budget converge] [--episodes 2000]
+                                              [--source synthetic|"Bandai walkers"] [--report-only]
 
 Trains a trajectory-only and a 3D-pose predictor (``socialpose run``'s pair, same budget and
-seed) on the synthetic crowd and on the Bandai BVH clips (train split by clip), then runs the
-social-force robot on 300 episodes of each source: synthetic long crowd episodes, and crowds of
-several real Bandai walkers (test-split clips) placed in one space. Rows: no prediction, the
-trajectory-only predictor, the pose predictor, and two references (constant velocity, the true
-futures). Trained models are kept under --root and reused when the script runs again. Each source
-is a row of benchmarks/results/navigation.json (``--report-only`` rewrites the Markdown from them).
+seed; the paper's AutoBots by default, trained to convergence) on the synthetic crowd and on the
+Bandai BVH clips (train split by clip), then runs the social-force robot on ``--episodes`` episodes
+of each source: synthetic long crowd episodes, and crowds of several real Bandai walkers
+(test-split clips) placed in one space. Rows: no prediction, the trajectory-only predictor, the
+pose predictor, and two references (constant velocity, the true futures); below each table the
+pose predictor's paired difference from the trajectory-only one (and from no prediction) with two
+standard errors. Trained models are kept under --root in folders named by the code's digest and
+reused only by the same code. Each source is a row of benchmarks/results/navigation.json
+(``--report-only`` rewrites the Markdown from them).
 """
 
 from __future__ import annotations
@@ -23,35 +26,75 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from rows import SHARED_DATA, Rows, report  # noqa: E402
+import numpy as np  # noqa: E402
+from rows import ALL_SCENES, SHARED_DATA, Rows, claim_run, report, run_digest, stopped_by  # noqa: E402
 
 BANDAI = SHARED_DATA / "bandai-motion-2-train"
 
 
 def train_pair(backbone: str, data: str, budget: str, root: Path, log):
-    """(trajectory-only, pose) checkpoints of one `socialpose run` pair; reused when present."""
+    """(trajectory-only, pose) checkpoints of one `socialpose run` pair, trained on the current code:
+    the folder is named by the code's digest (rows.run_digest), so a pair of other code is never
+    reused; a killed pair resumes from its checkpoints."""
     from socialpose_core.engine.run import compare
 
-    name = f"{backbone}-{data.partition(':')[0]}-{budget}"
-    folder = root / name
+    digest = run_digest(backbone)
+    folder = claim_run(root / f"{backbone}-{data.partition(':')[0]}-{budget}-{digest}", digest)
     paths = [folder / label / "checkpoints" / "best.safetensors" for label in ("baseline", "pose")]
     metrics = {}
-    if not all(p.is_file() for p in paths):
+    if not all(p.is_file() for p in paths) or not (folder / "metrics.json").is_file():
         start = time.perf_counter()
-        result = compare(backbone, pose="3d", data=data, budget=budget, seed=0, name=name, root=root,
-                         resume=folder.exists(), say=log)
-        metrics = {l: m.metrics["overall"] for l, m in result.models.items()}
-        log(f"trained {name} in {time.perf_counter() - start:.0f} s")
-    elif (folder / "metrics.json").is_file():
-        metrics = {l: v["overall"] for l, v in json.loads((folder / "metrics.json").read_text()).items() if l != "gain"}
+        result = compare(backbone, pose="3d", data=data, budget=budget, seed=0, name=folder.name, root=root,
+                         resume=True, say=log, max_test=ALL_SCENES)
+        metrics = {l: {**m.metrics["overall"], "stopped_by": stopped_by(m.metrics, folder, l), "steps": m.steps}
+                   for l, m in result.models.items()}
+        log(f"trained {folder.name} in {time.perf_counter() - start:.0f} s")
+    else:
+        saved = json.loads((folder / "metrics.json").read_text())
+        metrics = {l: {**v["overall"], "stopped_by": stopped_by(v, folder, l)} for l, v in saved.items() if l != "gain"}
     return paths, metrics
+
+
+def paired_difference(outcomes: dict, label: str, base: str) -> dict:
+    """``label`` minus ``base`` on the same episodes, with two standard errors of the paired mean:
+    the collision rate (per episode 1 or 0) and the completion time over the episodes both complete."""
+    a, b = outcomes[label], outcomes[base]
+    hit = np.array([(x["result"] == "collision") - (y["result"] == "collision") for x, y in zip(a, b)], float)
+    both = [(x["time_s"], y["time_s"]) for x, y in zip(a, b) if x["result"] == y["result"] == "success"]
+    dt = np.array([x - y for x, y in both], float)
+    base_rate = float(np.mean([y["result"] == "collision" for y in b]))
+    base_time = float(np.mean([y for _, y in both])) if both else None
+
+    def mean_se(d):
+        return (float(d.mean()), float(2 * d.std(ddof=1) / np.sqrt(len(d)))) if len(d) > 1 else (None, None)
+
+    (dc, sc), (dtm, st) = mean_se(hit), mean_se(dt)
+    return {"label": label, "base": base, "episodes": len(hit), "collision": dc, "collision_2se": sc,
+            "base_collision_rate": base_rate, "time_s": dtm, "time_2se": st, "time_episodes": len(dt),
+            "base_time_s": base_time}
+
+
+def difference_text(d: dict) -> str:
+    def one(value, se, unit, scale, base):
+        if value is None:
+            return "–"
+        outside = "outside" if abs(value) > se else "within"
+        rel = f", {value / base * 100:+.0f} % of {base * scale:.1f}{unit}" if base else ""
+        return f"{value * scale:+.2f}{unit} ± {se * scale:.2f} (2 SE; {outside} two standard errors{rel})"
+
+    return (f"{d['label']} against {d['base']}, paired over the same episodes: collision rate "
+            f"{one(d['collision'], d['collision_2se'], ' pp', 100, d['base_collision_rate'])} over {d['episodes']} "
+            f"episodes; completion time {one(d['time_s'], d['time_2se'], ' s', 1, d['base_time_s'])} over the "
+            f"{d['time_episodes']} episodes both complete.")
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--budget", default="tiny")
-    parser.add_argument("--episodes", type=int, default=300)
-    parser.add_argument("--backbone", default="vanilla_lstm")
+    parser.add_argument("--budget", default="converge")
+    parser.add_argument("--episodes", type=int, default=2000,
+                        help="per source (2000: two standard errors of a paired collision-rate difference about 2 pp)")
+    parser.add_argument("--backbone", default="autobots")
+    parser.add_argument("--source", action="append", choices=["synthetic", "Bandai walkers"], help="default both")
     parser.add_argument("--root", type=Path, default=Path("/tmp/socialpose-navigation-bench"))
     parser.add_argument("--gif", type=int, default=1, help="episodes animated per source (GIFs under --root)")
     parser.add_argument("--report-only", action="store_true", help="rewrite navigation.md from the stored rows")
@@ -70,6 +113,8 @@ def measure(rows: Rows, args):
     sources = [("synthetic", "synthetic", "synthetic"),
                ("Bandai walkers", f"bvh:{BANDAI}", f"bvh:{BANDAI}")]
     for title, data, source in sources:
+        if args.source and title not in args.source:
+            continue
         start = time.perf_counter()
         (base_path, pose_path), train_metrics = train_pair(args.backbone, data, args.budget, args.root, log)
         base, pose = Predictor.from_checkpoint(base_path), Predictor.from_checkpoint(pose_path)
@@ -84,7 +129,12 @@ def measure(rows: Rows, args):
             fit = ("Predictors' test ADE / FDE on the source's scenes: " + "; ".join(
                 f"{'trajectory only' if l == 'baseline' else '3D pose'} {a:.3f} / {f:.3f} m"
                 for l, (a, f) in ade.items() if a is not None) + ".")
+        labels = list(predictors)
+        differences = [paired_difference(res["outcomes"], labels[1], labels[0]),
+                       paired_difference(res["outcomes"], labels[1], "w/o trajectory prediction")]
+        stops = {l: m.get("stopped_by") for l, m in train_metrics.items()}
         rows.add(title, {"backbone": args.backbone, "budget": args.budget, "episodes": res["episodes"],
+                         "differences": differences, "stopped_by": stops,
                          "common_episodes": res["common_episodes"], "table": res["table"],
                          "gifs": [Path(g).name for g in res["gifs"]], "fit": fit, "protocol": pose.protocol.describe(),
                          "simulated_seconds": time.perf_counter() - simulated, "seconds": time.perf_counter() - start})
@@ -101,7 +151,7 @@ def write(rows: Rows):
         "# Robot navigation with pose-aware prediction (paper §IV-K)", "",
         "Regenerate (`--report-only` rewrites this file from benchmarks/results/navigation.json)"
         + (f"; the rows' measuring took {sum(seconds):.0f} s" if seconds else "") + ":", "",
-        "    OMP_NUM_THREADS=1 python benchmarks/navigation.py", "",
+        "    OMP_NUM_THREADS=1 python benchmarks/navigation.py --backbone autobots --budget converge --episodes 2000", "",
         "A social-force robot (Helbing & Molnár 1995, CrowdNav's constants) crosses the episodes of each "
         "source from (x, y − 5) to (x, y + 5) around an ego pedestrian's last observed position; pedestrians replay "
         "their tracks and do not react to the robot. CrowdNav's conventions: radii 0.3 m, preferred (and top) "
@@ -131,6 +181,11 @@ def sections(rows: dict) -> list[str]:
                   f"{r['episodes']} episodes; predictor `{r['backbone']}` at budget `{r['budget']}`, protocol "
                   f"{r['protocol']}; {r['common_episodes']} episodes completed by every row; simulated in "
                   f"{r['simulated_seconds']:.0f} s. {r['fit']}".rstrip(), "", r["table"], ""]
+        if r.get("stopped_by"):
+            lines += ["Predictors' training ended by: " + "; ".join(
+                f"{'trajectory only' if l == 'baseline' else '3D pose'} {v or 'its fixed budget'}"
+                for l, v in r["stopped_by"].items()) + ".", ""]
+        lines += [f"- {difference_text(d)}" for d in r.get("differences", [])] + ([""] if r.get("differences") else [])
         if r["gifs"]:
             lines += ["GIFs (written under --root, not kept in the repository): "
                       + ", ".join(f"`{g}`" for g in r["gifs"]), ""]

@@ -36,24 +36,23 @@ DATA = {
 NOT_FOR = {"bandai": {"pixel-space": "the Bandai walks have no camera pixel tracks",
                       "cyclists": "the Bandai walks hold no cyclists"}}
 FIGURES = HERE / "paper_tables"
-# What fits this 2-core CPU at budget small (issue 6: one dataset's tables in at most 3 hours): the
-# analysis tables on the vanilla LSTM, and `main` on the backbones whose training fits; on Bandai's
-# few agents a scene that is every backbone but the Trajectory Transformer.
-BACKBONE = "vanilla_lstm"
+# The paper's analysis backbone is AutoBots: the analysis tables (noise, occlusion, joints, ablation)
+# run on it, and `main` on the backbones listed here (every one on Bandai's few agents a scene; on the
+# synthetic crowd those whose training fits this 2-core CPU).
+BACKBONE = "autobots"
 MAIN_BACKBONES = {
-    "synthetic": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm",
+    "synthetic": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm,autobots",
     "bandai": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm,social_gan,"
               "directional_gan,eqmotion,social_transmotion,autobots",
 }
 # no figure of its own: the step times it refers to are speed.md's rows
 MACHINE_NOTE = (
-    "What fits a CPU: one training step of the full-size attention backbones (AutoBots, Social-Transmotion, the "
-    "Trajectory Transformer) and of the GANs costs far more than the LSTMs' (benchmarks/speed.md, column "
-    "\"train scenes/s\", measured on the machine its header names), too much for the steps of `small` on every "
-    "model of every table. The analysis tables therefore run on the vanilla LSTM (`--backbone vanilla_lstm`; the "
-    "paper's is AutoBots, the experiments' default), and `main` on the backbones listed in its command. Bandai's "
-    "clips hold few agents a scene, so there `main` runs every backbone but the Trajectory Transformer. With a GPU: "
-    "`python benchmarks/paper_tables.py --backbone autobots --opt main:backbones=` (empty: every registered backbone).")
+    "Each table names the backbone it ran on (`--backbone`, default AutoBots, the paper's analysis backbone) and "
+    "its budget; at `--budget converge` each model trains until its validation ADE stops improving (with step "
+    "and wall-clock caps, docs/training.md). Tables measured before that default name their own backbone "
+    "(the vanilla LSTM at budget small, when AutoBots' training did not fit this CPU). `main` runs the "
+    "backbones listed in its command; with a GPU: `python benchmarks/paper_tables.py --opt main:backbones=` "
+    "(empty: every registered backbone).")
 ROOT = HERE.parent / "runs" / "paper_tables"
 
 
@@ -96,7 +95,10 @@ def _body(report: str, data_key: str, name: str) -> str:
 def _budget_text(name: str) -> str:
     from socialpose_core.engine.budgets import get_budget
 
-    b = get_budget(name)
+    try:
+        b = get_budget(name)
+    except ValueError:
+        return "a budget this code does not define"
     if b.max_steps is None:
         return "the backbones' own epochs on every scene"
     return f"{b.max_steps} optimiser steps, at most {b.max_train} training scenes"

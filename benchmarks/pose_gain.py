@@ -1,115 +1,245 @@
-"""benchmarks/pose_gain.md: every backbone without pose, with 2D and with 3D pose, same seed and budget.
+"""benchmarks/pose_gain.md: every backbone without pose, with 2D and with 3D pose, over seeds, with intervals.
 
-    OMP_NUM_THREADS=1 python benchmarks/pose_gain.py [--budget small] [--minutes 40] [--only NAME] [--report-only]
+    OMP_NUM_THREADS=1 python benchmarks/pose_gain.py [--budget converge] [--seeds 0,1,2] [--minutes 40]
+        [--only NAME] [--data LABEL] [--variant none|2d|2d-random|3d] [--report-only]
 
-Rows already measured (benchmarks/results/pose_gain-<budget>.json) are kept; rerun to fill the rest;
-``--report-only`` rewrites the Markdown from them without measuring.
+One row of the results (benchmarks/results/pose_gain-<budget>.json) is one trained model: a
+(dataset, backbone, pose variant, seed); rows already measured are kept, and a killed row resumes its
+training from its run's checkpoint, so a long table fills across sessions (``--minutes``: start no new
+row after this long). ``--report-only`` rewrites the Markdown (pose_gain.md at budget converge,
+pose_gain-<budget>.md at others) from the stored rows without measuring.
 Data: the synthetic crowd (built in) and the real Bandai walks (../shared/data/bandai-motion-2-train,
-split by clip with a fixed seed, 4 + 12 steps at 5 fps; 2D from the reader's virtual camera).
+split by clip with a fixed seed, 4 + 12 steps at 5 fps; 2D from the bvh reader's virtual camera, placed
+from each clip's first position or, for "+ 2D (random camera)", at random per clip: ``camera=random``).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from rows import SHARED_DATA, Rows, fmt, gain, report  # noqa: E402
+import stats  # noqa: E402
+from rows import (SHARED_DATA, RowError, Rows, StaleRun, measure_model, report, stop_text,  # noqa: E402
+                  table_errors)
 
-BACKBONES = ["constant_velocity", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
-             "social_gan", "directional_gan", "autobots", "trajectory_transformer", "eqmotion", "social_transmotion"]
+HERE = Path(__file__).resolve().parent
+BACKBONES = ["constant_velocity", "autobots", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
+             "social_gan", "directional_gan", "trajectory_transformer", "eqmotion", "social_transmotion"]
+BANDAI = "bandai-2 (real)"
 DATASETS = {
     "synthetic": ("synthetic", {}),
-    "bandai-2 (real)": (f"bvh:{SHARED_DATA / 'bandai-motion-2-train'}", {}),
+    BANDAI: (f"bvh:{SHARED_DATA / 'bandai-motion-2-train'}", {}),
 }
-SEED = 0
+# variant: (pose, extra data options, the datasets it is measured on)
+VARIANTS = {
+    "none": ("none", {}, tuple(DATASETS)),
+    "2d": ("2d", {}, tuple(DATASETS)),
+    "2d-random": ("2d", {"camera": "random"}, (BANDAI,)),
+    "3d": ("3d", {}, tuple(DATASETS)),
+}
+VARIANT_LABEL = {"none": "traj. only", "2d": "+ 2D", "2d-random": "+ 2D (random camera)", "3d": "+ 3D"}
+DEFAULT_BUDGET = "converge"
+DEFAULT_SEEDS = "0,1,2"
 
 
-def measure(backbone: str, data: str, options: dict, budget: str, root: Path) -> dict:
-    from socialpose_core.engine.run import compare
+def report_path(budget: str) -> Path:
+    return HERE / ("pose_gain.md" if budget == DEFAULT_BUDGET else f"pose_gain-{budget}.md")
 
-    out, start = {}, time.perf_counter()
-    quiet = lambda *_: None  # noqa: E731
-    three = compare(backbone, pose="3d", data=data, data_options=options, budget=budget, seed=SEED,
-                    name=f"{backbone}-3d", root=root, resume=True, say=quiet)
-    for label, key in (("baseline", "none"), ("pose", "3d")):
-        if label in three.models:
-            o = three.models[label].metrics["overall"]
-            out[key] = {"ade": o["ade"], "fde": o["fde"]}
-    if "3d" in out:
-        two = compare(backbone, pose="2d", data=data, data_options=options, budget=budget, seed=SEED,
-                      name=f"{backbone}-2d", root=root, resume=True, baseline=False, say=quiet)
-        if "pose" in two.models:
-            o = two.models["pose"].metrics["overall"]
-            out["2d"] = {"ade": o["ade"], "fde": o["fde"]}
-    out["seconds"] = time.perf_counter() - start
-    out["test_scenes"] = three.models["baseline"].metrics["count"]
+
+def measure(backbone: str, variant: str, data: str, options: dict, budget: str, seed: int, root: Path) -> dict:
+    pose, extra, _ = VARIANTS[variant]
+    return measure_model(backbone, pose, data, {**options, **extra}, budget, seed, root,
+                         name=f"{backbone}-{variant}-seed{seed}")
+
+
+# -- the table ---------------------------------------------------------------------------------
+
+
+def collect(rows: dict) -> dict:
+    """{(data, backbone): {variant: {seed: row}}}; a row of the single-seed format before seeds (one
+    key per data/backbone holding none/2d/3d) reads as seed 0 of each variant, without groups."""
+    out: dict = {}
+    for key, r in rows.items():
+        parts = key.split("/")
+        if len(parts) == 4 and "error" not in r:
+            data, backbone, variant, seed = parts
+            out.setdefault((data, backbone), {}).setdefault(variant, {})[int(seed.removeprefix("seed"))] = r
+        elif len(parts) == 2:
+            for variant in ("none", "2d", "3d"):
+                if variant in r:
+                    n = r.get("test_scenes", 1)
+                    legacy = {"groups": {m: {"all": [r[variant][m] * n, n]} for m in ("ade", "fde")},
+                              "test_scenes": n, "budget": r.get("budget"), "seconds": r.get("seconds")}
+                    out.setdefault(tuple(parts), {}).setdefault(variant, {})[0] = legacy
     return out
 
 
-def write(rows: Rows, budget: str):
-    lines = [
-        "# Pose gain: each backbone without pose, with 2D and with 3D pose", "",
-        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/pose_gain.py --budget {budget}` (resumes per row; "
-        f"results kept in benchmarks/results/pose_gain-{budget}.json; `--report-only` rewrites this file from them).", "",
-        f"Budget `{budget}` for every model, seed {SEED}; the pose models and their "
-        "trajectory-only twins share every setting but the pose. ADE/FDE: most likely mode of the primary agent, "
-        "metres (the GANs' k modes are equally likely, so theirs is one sample, the first); gain = relative change "
-        "against trajectory only (negative is better). constant_velocity ignores "
-        "pose (its rows are a check). Bandai: 3D from the motion capture, 2D from the bvh reader's virtual "
-        "camera, placed from each clip's first frame (docs/datasets.md).", "",
-    ]
-    missing = [f"{d}/{b}" for d in DATASETS for b in BACKBONES if f"{d}/{b}" not in rows.rows]
-    notes = ["", f"Not measured yet ({len(missing)} rows): " + ", ".join(missing) + "."] if missing else []
-    lines += report(rows, table, notes)
-    (Path(__file__).resolve().parent / "pose_gain.md").write_text("\n".join(lines) + "\n")
+def paired(seeds: dict, base: dict, metric: str):
+    common = sorted(set(seeds) & set(base))
+    return ([base[s]["groups"][metric] for s in common], [seeds[s]["groups"][metric] for s in common])
+
+
+def order(item):
+    (data, backbone), _ = item
+    return data, BACKBONES.index(backbone) if backbone in BACKBONES else 99
 
 
 def table(rows: dict) -> list[str]:
-    lines = ["| data | backbone | test scenes | traj. only ADE/FDE | + 2D ADE/FDE | gain ADE | + 3D ADE/FDE | gain ADE | gain FDE |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for key in sorted(rows, key=lambda k: (k.split("/")[0], BACKBONES.index(k.split("/")[1]) if k.split("/")[1] in BACKBONES else 99)):
-        r = rows[key]
-        data, backbone = key.split("/", 1)
-        if "error" in r:
-            lines.append(f"| {data} | {backbone} | – | {r['error']} | | | | | |")
-            continue
-        n, d2, d3 = r.get("none", {}), r.get("2d", {}), r.get("3d", {})
-        lines.append(
-            f"| {data} | {backbone} | {r.get('test_scenes', '–')} | {fmt(n.get('ade'))} / {fmt(n.get('fde'))} | "
-            f"{fmt(d2.get('ade'))} / {fmt(d2.get('fde'))} | {gain(n.get('ade'), d2.get('ade'))} | "
-            f"{fmt(d3.get('ade'))} / {fmt(d3.get('fde'))} | {gain(n.get('ade'), d3.get('ade'))} | "
-            f"{gain(n.get('fde'), d3.get('fde'))} |")
+    lines = ["| data | backbone | seeds | test scenes (clips) | traj. only ADE | + 2D ADE | gain | "
+             "+ 2D (random camera) ADE | gain | + 3D ADE | gain | + 3D FDE | gain FDE |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (data, backbone), variants in sorted(collect(rows).items(), key=order):
+        base = variants.get("none", {})
+        any_row = next(iter(next(iter(variants.values())).values()))
+        groups = len(any_row["groups"]["ade"])
+        seeds = "/".join(str(len(variants.get(v, {}))) for v in VARIANTS if data in VARIANTS[v][2])
+        cells = [data, backbone, seeds, f"{any_row.get('test_scenes', '–')} ({groups})",
+                 stats.mean_text(stats.bootstrap_mean([r["groups"]["ade"] for _, r in sorted(base.items())]))]
+        for variant in ("2d", "2d-random", "3d"):
+            if data not in VARIANTS[variant][2]:
+                cells += ["n/a", ""]
+                continue
+            mine = variants.get(variant, {})
+            cells.append(stats.mean_text(stats.bootstrap_mean([r["groups"]["ade"] for _, r in sorted(mine.items())])))
+            cells.append(stats.gain_text(stats.bootstrap_gain(*paired(mine, base, "ade"))))
+        mine = variants.get("3d", {})
+        cells.append(stats.mean_text(stats.bootstrap_mean([r["groups"]["fde"] for _, r in sorted(mine.items())])))
+        cells.append(stats.gain_text(stats.bootstrap_gain(*paired(mine, base, "fde"))))
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
-def main():
+def stops(rows: dict) -> list[str]:
+    """How each trained model stopped: per (data, backbone, variant), its seeds' stop reasons and steps."""
+    lines = ["| data | backbone | variant | budget | per seed: how it stopped, optimiser steps, wall time |",
+             "|---|---|---|---|---|"]
+    for (data, backbone), variants in sorted(collect(rows).items(), key=order):
+        for variant in VARIANTS:
+            seeds = variants.get(variant)
+            if not seeds or backbone == "constant_velocity":
+                continue
+            budget = next(iter(seeds.values())).get("budget") or "unrecorded"
+            each = "; ".join(f"seed {s}: {stop_text(r)}, {r.get('steps', '–')} steps, "
+                             f"{(r.get('seconds') or 0) / 60:.0f} min" for s, r in sorted(seeds.items()))
+            lines.append(f"| {data} | {backbone} | {VARIANT_LABEL[variant]} | {budget} | {each} |")
+    return lines
+
+
+def write(rows: Rows, budget: str, seeds: list[int]):
+    lines = [
+        "# Pose gain: each backbone without pose, with 2D and with 3D pose", "",
+        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/pose_gain.py --budget {budget} --seeds "
+        f"{','.join(map(str, seeds))} --minutes 60` (one row per trained model and seed, resumed where it "
+        f"stopped; results kept in benchmarks/results/pose_gain-{budget}.json; `--report-only` rewrites this "
+        "file from them).", "",
+        f"Budget `{budget}` for every model; the pose models and their trajectory-only twins share every "
+        "setting but the pose (and, for the random camera, the 2D data). Every test scene is scored. "
+        "ADE/FDE: most likely mode of the primary agent, metres (the GANs' k modes are equally likely, so "
+        "theirs is one sample, the first), the mean over the seeds (seeds column: how many of traj. only / "
+        "each pose variant are measured) with its 95 % bootstrap interval in brackets: 1000 resamples of the "
+        "test clips (Bandai; the synthetic crowd's scenes are independent worlds, each its own group) and of "
+        "the seeds, never of scenes, since the windows of one clip overlap (benchmarks/stats.py). "
+        "Gain: relative change against trajectory only, paired by seed and clip (negative is better), "
+        "'yes' only where its interval excludes 0. constant_velocity ignores pose (its rows are a check).", "",
+        "Bandai: 3D from the motion capture; 2D from the bvh reader's virtual camera, placed from each clip's "
+        "first position (`camera=first`), or placed at random per clip, seeded and independent of the path "
+        "(`camera=random`), the control for a shortcut: the clips are choreographed (walk, then turn at a "
+        "set distance from the start mark), so a camera placed from the first position may tell the model "
+        "where the turn comes. Both 2D variants are compared with the same trajectory-only model (the "
+        "camera changes only the 2D pose).", "",
+    ]
+    todo = [key for key, *_ in plan(budget, seeds, known=None)]
+    missing = [key for key in todo if key not in rows.rows]
+    notes = ["", "## How each training stopped", "", "'converged': validation patience ended it; 'capped': the "
+             "step or wall-clock cap did; 'fixed budget': a budget without early stopping.", "",
+             *stops(rows.current())]
+    if missing:
+        per_seed = ", ".join(f"seed {s}: {sum(k.endswith(f'/seed{s}') for k in missing)}" for s in seeds)
+        notes += ["", f"Not measured yet: {len(missing)} of the {len(todo)} rows at seeds {','.join(map(str, seeds))} "
+                  f"({per_seed}); rerun the command to continue."]
+    notes += table_errors(rows)
+    lines += report(rows, table, notes)
+    report_path(budget).write_text("\n".join(lines) + "\n")
+
+
+def plan(budget: str, seeds: list[int], known, only=None, data_labels=None, variants=None, root=None):
+    """(row key, measure arguments) of every row, seed-major so that every row has a first seed early."""
+    out = []
+    for seed in seeds:
+        for label, (data, options) in DATASETS.items():
+            if data_labels and label not in data_labels:
+                continue
+            for backbone in BACKBONES:
+                if (known is not None and backbone not in known) or (only and backbone not in only):
+                    continue
+                for variant, (_, _, where) in VARIANTS.items():
+                    if label not in where or (variants and variant not in variants):
+                        continue
+                    folder = None if root is None else root / label.split()[0]
+                    out.append((f"{label}/{backbone}/{variant}/seed{seed}",
+                                (backbone, variant, data, options, budget, seed, folder)))
+    return out
+
+
+def seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds {text}: expected integers such as 0,1,2") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError("--seeds: give at least one seed")
+    return seeds
+
+
+def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--budget", default="small")
+    parser.add_argument("--budget", default=DEFAULT_BUDGET)
+    parser.add_argument("--seeds", type=seed_list, default=seed_list(DEFAULT_SEEDS), help="default 0,1,2")
     parser.add_argument("--minutes", type=float, default=40.0, help="start no new row after this long")
     parser.add_argument("--only", action="append", help="backbone(s) to measure")
-    parser.add_argument("--data", action="append", help="dataset label(s) to measure")
-    parser.add_argument("--report-only", action="store_true", help="rewrite pose_gain.md from the stored rows")
-    args = parser.parse_args()
+    parser.add_argument("--data", action="append", choices=list(DATASETS), help="dataset label(s) to measure")
+    parser.add_argument("--variant", action="append", choices=list(VARIANTS), help="pose variant(s) to measure")
+    parser.add_argument("--report-only", action="store_true", help="rewrite the report from the stored rows")
+    args = parser.parse_args(argv)
+    rows = Rows(f"pose_gain-{args.budget}")
     if args.report_only:
-        return write(Rows(f"pose_gain-{args.budget}"), args.budget)
+        return write(rows, args.budget, args.seeds)
+    check_budget(parser, args.budget)
     from socialpose_core.plugins import get_manager
 
-    known = get_manager().backbones
     root = Path("runs") / "benchmarks" / f"pose_gain-{args.budget}"
     todo = []
-    for label, (data, options) in DATASETS.items():
-        if args.data and label not in args.data:
-            continue
+    for key, arguments in plan(args.budget, args.seeds, get_manager().backbones, args.only, args.data, args.variant,
+                               root):
+        data = arguments[2]
         if data.startswith("bvh:") and not Path(data[4:]).is_dir():
-            print(f"skipping {label}: {data[4:]} is absent")
+            print(f"skipping {key}: {data[4:]} is absent")
             continue
-        todo += [(f"{label}/{backbone}", (backbone, data, options, args.budget, root / label.split()[0]))
-                 for backbone in BACKBONES if backbone in known and not (args.only and backbone not in args.only)]
-    Rows(f"pose_gain-{args.budget}").fill(todo, measure, lambda rows: write(rows, args.budget), args.minutes)
+        todo.append((key, arguments))
+    rows.fill(todo, measure, lambda r: write(r, args.budget, args.seeds), args.minutes, errors=ROW_ERRORS)
+
+
+def check_budget(parser, budget: str):
+    from socialpose_core.engine.budgets import get_budget
+
+    try:
+        get_budget(budget)
+    except ValueError as exc:
+        parser.error(str(exc))
+
+
+def row_errors():
+    from socialpose_core.datasets import DataError
+    from socialpose_core.engine.config import ConfigError
+    from socialpose_core.engine.trainer import TrainingError
+
+    return (DataError, ConfigError, TrainingError, StaleRun, RowError)
+
+
+ROW_ERRORS = row_errors
 
 
 if __name__ == "__main__":

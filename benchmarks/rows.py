@@ -25,6 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 SHARED_DATA = HERE.parents[1] / "shared" / "data"
@@ -42,8 +44,8 @@ class Rows:
         self._added: set[str] = set()
 
     def done(self, key: str) -> bool:
-        """Measured and not stale (a stale row is measured again)."""
-        return key in self.rows and "stale" not in self.rows[key]
+        """Measured, not stale and not failed (a stale or failed row is measured again)."""
+        return key in self.rows and "stale" not in self.rows[key] and "error" not in self.rows[key]
 
     def add(self, key: str, values: dict):
         self.rows[key] = {**measured_on(), **values}
@@ -109,10 +111,13 @@ class Rows:
             self._save(*missing)
         return missing
 
-    def fill(self, todo, measure, write, minutes: float):
+    def fill(self, todo, measure, write, minutes: float, errors=None):
         """Measure every ``(key, args)`` of ``todo`` not done yet as ``measure(*args)``, saving the row
-        and rewriting the table (``write(self)``) after each; no new row starts after ``minutes``."""
+        and rewriting the table (``write(self)``) after each; no new row starts after ``minutes``.
+        ``errors()``: the exception types that fail one row (kept as ``{"error": message}``, measured
+        again by the next run) rather than the whole run."""
         deadline = Deadline(minutes)
+        failing = errors() if errors else ()
         for key, args in todo:
             if self.done(key):
                 continue
@@ -120,7 +125,12 @@ class Rows:
                 print("time box reached; rerun to continue")
                 break
             print(f"{key} …", flush=True)
-            self.add(key, measure(*args))
+            try:
+                values = measure(*args)
+            except failing as exc:
+                print(f"{key}: {type(exc).__name__}: {exc}", flush=True)
+                values = {"error": f"{type(exc).__name__}: {exc}"}
+            self.add(key, values)
             write(self)
         write(self)
 
@@ -278,6 +288,182 @@ class Deadline:
 
     def passed(self) -> bool:
         return time.monotonic() > self.end
+
+
+# -- measuring one model of a row on the current code ----------------------------------------------
+
+# the code a run's result depends on besides the training code (code_digest.training_modules): the readers
+READING_MODULES = ("socialpose_core.datasets", "socialpose_core.scene")
+RUN_MARK = "measured_with.json"
+ALL_SCENES = 10**9  # a table scores every test scene, beyond any budget's cap
+# stopped_by values (the trainer's record of what ended a run) that mean a cap, not convergence
+CAP_REASONS = ("steps", "max_steps", "step_cap", "time", "wall_clock", "max_minutes", "time_cap", "row_cap")
+
+
+class StaleRun(RuntimeError):
+    """A run folder trained by other code than this: resuming it would report that code's model."""
+
+
+class RowError(RuntimeError):
+    """One row cannot be measured (the message says why); the table goes on with the others."""
+
+
+class RowCapped(Exception):
+    """Raised from the progress callback when a row's wall-clock cap is reached."""
+
+
+def run_digest(backbone: str) -> str:
+    """12 hex digits over the code that trains ``backbone`` and reads its data."""
+    from socialpose_core.engine.code_digest import source_digest, training_modules
+
+    return source_digest(sorted(set(training_modules(backbone)) | set(READING_MODULES)))
+
+
+def claim_run(folder: Path, digest: str) -> Path:
+    """``folder`` for a run of the code ``digest``: refused (StaleRun) when it holds a run of other code
+    or one whose code is unrecorded, so ``resume`` only ever continues this code's run."""
+    folder = Path(folder)
+    mark = folder / RUN_MARK
+    if mark.is_file():
+        recorded = json.loads(mark.read_text())
+        if recorded.get("digest") != digest:
+            raise StaleRun(f"{folder}: trained by code {recorded.get('digest')} (commit "
+                           f"{str(recorded.get('commit'))[:10]}), not this code ({digest}); delete it to remeasure")
+        return folder
+    if folder.is_dir() and any(folder.iterdir()):
+        raise StaleRun(f"{folder}: holds a run whose code is unrecorded (no {RUN_MARK}); delete it to remeasure")
+    folder.mkdir(parents=True, exist_ok=True)
+    mark.write_text(json.dumps({"digest": digest, "commit": head()}, indent=1))
+    return folder
+
+
+class WallClock:
+    """A row's wall time, kept in its run folder so a killed row resumed later goes on counting;
+    ``progress`` raises RowCapped once ``minutes`` have passed (None: no cap)."""
+
+    def __init__(self, folder: Path, minutes: float | None):
+        self.path = Path(folder) / "wall_seconds.json"
+        self.before = json.loads(self.path.read_text())["seconds"] if self.path.is_file() else 0.0
+        self.start, self.minutes, self.saved = time.perf_counter(), minutes, time.perf_counter()
+
+    def seconds(self) -> float:
+        return self.before + time.perf_counter() - self.start
+
+    def save(self):
+        self.path.write_text(json.dumps({"seconds": self.seconds()}))
+        self.saved = time.perf_counter()
+
+    def reached(self) -> bool:
+        return self.minutes is not None and self.seconds() > 60 * self.minutes
+
+    def progress(self, _label):
+        def tick(step, total, logs):
+            if time.perf_counter() - self.saved > 30:
+                self.save()
+            if self.reached():
+                self.save()
+                raise RowCapped(step)
+        return tick
+
+
+def measure_model(backbone: str, pose: str, data: str, options: dict, budget: str, seed: int, root: Path, name: str,
+                  metrics=("ade", "fde"), block=None, row_minutes: float | None = None) -> dict:
+    """Train (or resume) one model on the current code and score every test scene: the overall means,
+    each metric's per-group sums for the bootstrap (``stats.group_sums``), steps, wall time and what
+    stopped the training (``stopped_by``; ``capped`` when a cap ended it)."""
+    import stats
+    from socialpose_core.engine.run import compare
+
+    digest = run_digest(backbone)
+    folder = claim_run(Path(root) / f"{name}-{digest}", digest)
+    clock = WallClock(folder, row_minutes)
+    label = "baseline" if pose == "none" else "pose"
+    common = dict(data=data, data_options=dict(options), budget=budget, seed=seed, max_test=ALL_SCENES)
+    try:
+        result = compare(backbone, pose=pose, **common, name=folder.name, root=folder.parent, resume=True,
+                         baseline=pose == "none", say=lambda *_: None, progress=clock.progress)
+        model, config = result.models[label].model, result.models[label].config
+        steps, stopped = result.models[label].steps, stopped_by(result.models[label].metrics, folder, label)
+    except RowCapped as capped:
+        model, config = best_model(backbone, pose, common, folder / label)
+        steps, stopped = int(capped.args[0]), "row_cap"
+    clock.save()
+    values, modes, scenes = scene_values(model, config, data, options, metrics)
+    out = {"backbone": backbone, "pose": pose, "seed": seed, "budget": budget, "digest": digest, "run": str(folder),
+           "steps": steps, "stopped_by": stopped, "capped": stopped in CAP_REASONS, "seconds": clock.seconds(),
+           "modes": modes, "test_scenes": len(scenes)}
+    groups = [stats.group_of(s.meta.dataset, s.meta.scene_id, block) for s in scenes]
+    for metric, v in values.items():
+        finite = v[np.isfinite(v)]
+        out[metric] = float(finite.mean()) if len(finite) else None
+        out.setdefault("groups", {})[metric] = stats.group_sums(v, groups)
+    return out
+
+
+def stopped_by(metrics: dict, folder: Path, label: str):
+    """What ended the training, as the trainer recorded it (None where it records nothing)."""
+    for source in (metrics, _json(folder / "metrics.json").get(label, {})):
+        for key in ("stopped_by", "training"):
+            value = source.get(key)
+            if isinstance(value, dict):
+                value = value.get("stopped_by")
+            if value:
+                return value
+    return None
+
+
+def _json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def best_model(backbone: str, pose: str, common: dict, folder: Path):
+    """The model of a training stopped by its row cap: its best checkpoint (else its newest)."""
+    from socialpose_core.engine.checkpoint import BEST, Checkpoint, rolling_paths
+    from socialpose_core.engine.config import resolve_config
+    from socialpose_core.engine.run import load_data
+    from socialpose_core.engine.trainer import make_model, resolve_layout, split_scenes
+    from socialpose_core.plugins import get_manager
+
+    config = resolve_config(get_manager().backbone(backbone), pose=pose, budget=common["budget"], data=common["data"],
+                            data_options=common["data_options"], seed=common["seed"], max_test=common["max_test"])
+    config = resolve_layout(config, split_scenes(config, load_data(common["data"], common["data_options"]))["train"])
+    paths = [p for p in [folder / "checkpoints" / BEST, *rolling_paths(folder / "checkpoints")] if p.is_file()]
+    if not paths:
+        raise RowError(f"{folder}: the row cap came before the first checkpoint; raise --row-minutes")
+    model = make_model(config)
+    Checkpoint(paths[0]).restore(model, config=config.to_dict())
+    return model.eval(), config
+
+
+def scene_values(model, config, data: str, options: dict, metrics):
+    """Each metric per test scene (numpy, NaN where it does not apply), the model's modes, the scenes."""
+    from socialpose_core.engine.evaluate import per_scene_metrics
+    from socialpose_core.engine.run import load_data
+    from socialpose_core.engine.trainer import split_scenes
+    from socialpose_core.plugins import get_manager
+
+    scenes = split_scenes(config, load_data(data, options))["test"]
+    registry = get_manager().metrics
+    values, modes = per_scene_metrics(model, config, scenes, {m: registry[m] for m in metrics})
+    return {m: v.numpy() for m, v in values.items()}, modes, scenes
+
+
+def table_errors(rows: Rows) -> list[str]:
+    """The rows whose last measurement failed, with the error (each is measured again by the next run)."""
+    failed = {k: r["error"] for k, r in sorted(rows.rows.items()) if "error" in r}
+    return ["", f"## Rows that failed ({len(failed)}; measured again by the next run)", "",
+            *[f"- {k}: {e}" for k, e in failed.items()]] if failed else []
+
+
+def stop_text(row: dict) -> str:
+    """How a row's training ended: converged (patience), capped (which cap), or its fixed budget."""
+    reason = row.get("stopped_by")
+    if reason is None:
+        return "fixed budget" if row.get("budget") != "converge" else "unrecorded"
+    return f"capped ({reason})" if reason in CAP_REASONS else f"converged ({reason})"
 
 
 def fmt(value, digits: int = 2) -> str:

@@ -10,8 +10,11 @@ import pytest
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 REPORTS = {  # report: the command that rewrites it from benchmarks/results/
-    "pose_gain.md": ["pose_gain.py", "--budget", "tiny", "--report-only"],
-    "eth_ucy.md": ["eth_ucy.py", "--budget", "small", "--report-only"],
+    "pose_gain.md": ["pose_gain.py", "--budget", "converge", "--report-only"],
+    "pose_gain-tiny.md": ["pose_gain.py", "--budget", "tiny", "--report-only"],
+    "eth_ucy.md": ["eth_ucy.py", "--budget", "converge", "--report-only"],
+    "eth_ucy-small.md": ["eth_ucy.py", "--budget", "small", "--report-only"],
+    "trajnetpp_real.md": ["trajnetpp_real.py", "--budget", "converge", "--report-only"],
     "paper_tables.md": ["paper_tables.py", "--report-only"],
     "speed.md": ["speed.py", "--report-only"],
     "scale.md": ["scale.py", "--report-only"],

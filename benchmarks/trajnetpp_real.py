@@ -1,0 +1,178 @@
+"""benchmarks/trajnetpp_real.md: every backbone, trajectory only, on the Trajnet++ real scenes, tested on whole recordings.
+
+    OMP_NUM_THREADS=1 python benchmarks/trajnetpp_real.py [--budget converge] [--seeds 0,1,2] [--minutes 40]
+        [--row-minutes 120] [--only NAME] [--report-only]
+
+Data: ../shared/data/trajnetpp-real/trajdata/train/*.ndjson (Trajnet++'s real training scenes; its
+own test split ships only observed frames). The test split here is whole recordings (TEST below),
+never windows of a recording trained on; the other recordings train, and the reader draws the
+validation scenes from them (a seeded tenth: validation only picks the checkpoint). The split is a
+folder of links under runs/ (the data is never copied). One row of the results
+(benchmarks/results/trajnetpp_real-<budget>.json) is one trained model, (backbone, seed); a killed
+row resumes from its run's checkpoint, ``--row-minutes`` caps its wall time. ``--report-only``
+rewrites the Markdown (trajnetpp_real.md at budget converge, trajnetpp_real-<budget>.md at others).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import stats  # noqa: E402
+from rows import SHARED_DATA, Rows, measure_model, report, stop_text, table_errors  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+SOURCE = SHARED_DATA / "trajnetpp-real" / "trajdata" / "train"
+# one recording of each site that also has a training recording, so no site is unseen
+TEST = ("biwi_hotel", "crowds_students003", "crowds_zara03")
+BACKBONES = ["constant_velocity", "autobots", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
+             "social_gan", "directional_gan", "trajectory_transformer", "eqmotion", "social_transmotion"]
+METRICS = ("ade", "fde", "min_ade", "min_fde", "col_ii")
+BLOCK_SCENES = 100  # bootstrap blocks: 100 consecutive scene numbers of a recording (nearly time-ordered)
+DEFAULT_BUDGET = "converge"
+DEFAULT_SEEDS = "0,1,2"
+# The official Trajnet++ evaluator (trajnetplusplustools) needs our predictions in its ndjson format,
+# which `socialpose predict --format trajnetpp` (engineer `evaluator`) will write. Until then its
+# column reads NOT_MEASURED; once it lands, `official(row)` runs it on the row's checkpoint and the
+# rows gain an "official" dict ({"ade", "fde", "col_i", "col_ii"}) shown in that column.
+NOT_MEASURED = "not measured (awaits `predict --format trajnetpp`)"
+
+
+def report_path(budget: str) -> Path:
+    return HERE / ("trajnetpp_real.md" if budget == DEFAULT_BUDGET else f"trajnetpp_real-{budget}.md")
+
+
+def split_folder(root: Path) -> Path:
+    """root/split/{train,test}/: links to the recordings of each split (refreshed on each call)."""
+    missing = [name for name in TEST if not (SOURCE / f"{name}.ndjson").is_file()]
+    if missing:
+        sys.exit(f"{SOURCE}: no {', '.join(missing)}.ndjson")
+    folder = root / "split"
+    for split in ("train", "test"):
+        (folder / split).mkdir(parents=True, exist_ok=True)
+        for link in (folder / split).glob("*.ndjson"):
+            link.unlink()
+    for path in sorted(SOURCE.glob("*.ndjson")):
+        (folder / ("test" if path.stem in TEST else "train") / path.name).symlink_to(path.resolve())
+    return folder
+
+
+def measure(backbone, budget, seed, root, row_minutes):
+    row = measure_model(backbone, "none", f"trajnetpp:{split_folder(root)}", {}, budget, seed, root,
+                        name=f"{backbone}-seed{seed}", metrics=METRICS, block=BLOCK_SCENES, row_minutes=row_minutes)
+    official_row = official(row)
+    return row if official_row is None else {**row, "official": official_row}
+
+
+def official(row: dict):
+    """The official evaluator's figures for a row's model; None until the Trajnet++ writer lands."""
+    return None
+
+
+def collect(rows: dict) -> dict:
+    out: dict = {}
+    for key, r in rows.items():
+        backbone, _, seed = key.partition("/seed")
+        if "error" not in r and seed:
+            out.setdefault(backbone, {})[int(seed)] = r
+    return out
+
+
+def per_seed(seeds: dict, metric: str) -> list[dict]:
+    return [r["groups"][metric] for _, r in sorted(seeds.items())]
+
+
+def table(rows: dict) -> list[str]:
+    lines = ["| backbone | modes | seeds | test scenes (blocks) | ADE | FDE | best-of-K ADE / FDE | Col-II % | "
+             "ADE against constant velocity | official evaluator |", "|---|---|---|---|---|---|---|---|---|---|"]
+    found = collect(rows)
+    cv = found.get("constant_velocity", {})
+    for backbone in [b for b in BACKBONES if b in found]:
+        seeds = found[backbone]
+        first = next(iter(seeds.values()))
+        modes = max(r.get("modes", 1) for r in seeds.values())
+        best = (f"{stats.mean_text(stats.bootstrap_mean(per_seed(seeds, 'min_ade'))).split(' [')[0]} / "
+                f"{stats.mean_text(stats.bootstrap_mean(per_seed(seeds, 'min_fde'))).split(' [')[0]}") if modes > 1 else "–"
+        col = stats.bootstrap_mean(per_seed(seeds, "col_ii"))
+        common = sorted(set(seeds) & set(cv))
+        against = "–" if backbone == "constant_velocity" or not common else stats.gain_text(stats.bootstrap_gain(
+            [cv[s]["groups"]["ade"] for s in common], [seeds[s]["groups"]["ade"] for s in common]))
+        off = first.get("official")
+        col_text = "–" if col["mean"] is None else f"{100 * col['mean']:.1f}"
+        off_text = NOT_MEASURED if off is None else f"{off['ade']:.2f} / {off['fde']:.2f}"
+        lines.append(f"| {backbone} | {modes} | {len(seeds)} | {first.get('test_scenes', '–')} "
+                     f"({len(first['groups']['ade'])}) | {stats.mean_text(stats.bootstrap_mean(per_seed(seeds, 'ade')))} | "
+                     f"{stats.mean_text(stats.bootstrap_mean(per_seed(seeds, 'fde')))} | {best} | "
+                     f"{col_text} | {against} | {off_text} |")
+    return lines
+
+
+def stops(rows: dict) -> list[str]:
+    lines = ["| backbone | per seed: how it stopped, optimiser steps, wall time |", "|---|---|"]
+    for backbone, seeds in collect(rows).items():
+        if backbone != "constant_velocity":
+            lines.append(f"| {backbone} | " + "; ".join(f"seed {s}: {stop_text(r)}, {r.get('steps', '–')} steps, "
+                                                      f"{(r.get('seconds') or 0) / 60:.0f} min"
+                                                      for s, r in sorted(seeds.items())) + " |")
+    return lines
+
+
+def write(rows: Rows, budget: str, seeds: list[int]):
+    lines = [
+        "# Trajnet++ real scenes, trajectory only, tested on whole recordings", "",
+        f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/trajnetpp_real.py --budget {budget} --seeds "
+        f"{','.join(map(str, seeds))} --minutes 60 --row-minutes 120` (one row per trained model, resumed where it "
+        f"stopped; `--report-only` rewrites this file from benchmarks/results/trajnetpp_real-{budget}.json).", "",
+        f"Budget `{budget}`; Trajnet++ protocol, observe 9, predict 12 at 2.5 fps (wildtrack's 2 fps resampled by "
+        f"the reader). Test: the whole recordings {', '.join(TEST)}; training: the other recordings of "
+        "../shared/data/trajnetpp-real/trajdata/train, validation a seeded tenth of their scenes. Our metrics: "
+        "ADE/FDE of the primary pedestrian's most likely mode, metres; best-of-K for K > 1 modes; Col-II: "
+        "the share of scenes whose predicted primary comes within 0.2 m of a neighbour's true path (socialpose_core/metrics.py). Each "
+        "figure the mean over the seeds with its 95 % bootstrap interval (1000 resamples of blocks of "
+        f"{BLOCK_SCENES} consecutive scenes of each test recording, and of the seeds; benchmarks/stats.py). "
+        "Against constant velocity: the relative ADE change, paired by seed and block, 'yes' where its "
+        "interval excludes 0.", "",
+    ]
+    todo = [f"{b}/seed{s}" for s in seeds for b in BACKBONES]
+    missing = [k for k in todo if k not in rows.rows]
+    notes = ["", "## How each row's training stopped, and its wall time", "", *stops(rows.current())]
+    if missing:
+        notes += ["", f"Not measured yet: {len(missing)} of the {len(todo)} rows at seeds "
+                  f"{','.join(map(str, seeds))}; rerun the command to continue."]
+    notes += table_errors(rows)
+    lines += report(rows, table, notes)
+    report_path(budget).write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None):
+    from pose_gain import seed_list
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budget", default=DEFAULT_BUDGET)
+    parser.add_argument("--seeds", type=seed_list, default=DEFAULT_SEEDS, help="default 0,1,2")
+    parser.add_argument("--minutes", type=float, default=40.0, help="start no new row after this long")
+    parser.add_argument("--row-minutes", type=float, default=120.0, help="wall-clock cap of one row")
+    parser.add_argument("--only", action="append", help="a backbone; repeatable")
+    parser.add_argument("--report-only", action="store_true", help="rewrite the report from the stored rows")
+    args = parser.parse_args(argv)
+    rows = Rows(f"trajnetpp_real-{args.budget}")
+    if args.report_only:
+        return write(rows, args.budget, args.seeds)
+    if not SOURCE.is_dir():
+        sys.exit(f"{SOURCE} is absent")
+    from pose_gain import ROW_ERRORS, check_budget
+    from socialpose_core.plugins import get_manager
+
+    check_budget(parser, args.budget)
+    known = get_manager().backbones
+    root = Path("runs") / "benchmarks" / f"trajnetpp_real-{args.budget}"
+    todo = [(f"{b}/seed{s}", (b, args.budget, s, root, args.row_minutes)) for s in args.seeds for b in BACKBONES
+            if b in known and not (args.only and b not in args.only)]
+    rows.fill(todo, measure, lambda r: write(r, args.budget, args.seeds), args.minutes, errors=ROW_ERRORS)
+
+
+if __name__ == "__main__":
+    main()
