@@ -88,16 +88,19 @@ def order(item):
 
 
 def table(rows: dict) -> list[str]:
-    lines = ["| data | backbone | seeds | test scenes (clips) | traj. only ADE | + 2D ADE | gain | "
-             "+ 2D (random camera) ADE | gain | + 3D ADE | gain | + 3D FDE | gain FDE |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (data, backbone), variants in sorted(collect(rows).items(), key=order):
+    lines = ["| data | backbone | seeds | test scenes (clips) | traj. only ADE | against constant velocity | + 2D ADE | "
+             "gain | + 2D (random camera) ADE | gain | + 3D ADE | gain | + 3D FDE | gain FDE |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    found = collect(rows)
+    for (data, backbone), variants in sorted(found.items(), key=order):
         base = variants.get("none", {})
+        cv = found.get((data, "constant_velocity"), {}).get("none", {})
         any_row = next(iter(next(iter(variants.values())).values()))
         groups = len(any_row["groups"]["ade"])
         seeds = "/".join(str(len(variants.get(v, {}))) for v in VARIANTS if data in VARIANTS[v][2])
         cells = [data, backbone, seeds, f"{any_row.get('test_scenes', '–')} ({groups})",
-                 stats.mean_text(stats.bootstrap_mean([r["groups"]["ade"] for _, r in sorted(base.items())]))]
+                 stats.mean_text(stats.bootstrap_mean([r["groups"]["ade"] for _, r in sorted(base.items())])),
+                 "–" if backbone == "constant_velocity" else stats.gain_text(stats.bootstrap_gain(*paired(base, cv, "ade")))]
         for variant in ("2d", "2d-random", "3d"):
             if data not in VARIANTS[variant][2]:
                 cells += ["n/a", ""]
@@ -143,7 +146,9 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "test clips (Bandai; the synthetic crowd's scenes are independent worlds, each its own group) and of "
         "the seeds, never of scenes, since the windows of one clip overlap (benchmarks/stats.py). "
         "Gain: relative change against trajectory only, paired by seed and clip (negative is better), "
-        "'yes' only where its interval excludes 0. constant_velocity ignores pose (its rows are a check).", "",
+        "'yes' only where its interval excludes 0; 'against constant velocity' the same for the trajectory-only model "
+        "against constant velocity (negative: the learned model is better). constant_velocity ignores pose (its rows "
+        "are a check).", "",
         "Bandai: 3D from the motion capture; 2D from the bvh reader's virtual camera, placed from each clip's "
         "first position (`camera=first`), or placed at random per clip, seeded and independent of the path "
         "(`camera=random`), the control for a shortcut: the clips are choreographed (walk, then turn at a "
