@@ -1,7 +1,7 @@
 """benchmarks/pose_gain.md: every backbone without pose, with 2D and with 3D pose, over seeds, with intervals.
 
     OMP_NUM_THREADS=1 python benchmarks/pose_gain.py [--budget converge] [--seeds 0,1,2] [--minutes 40]
-        [--only NAME] [--data LABEL] [--variant none|2d|2d-random|3d] [--report-only]
+        [--row-minutes M] [--only NAME] [--data LABEL] [--variant none|2d|2d-random|3d] [--report-only]
 
 One row of the results (benchmarks/results/pose_gain-<budget>.json) is one trained model: a
 (dataset, backbone, pose variant, seed); rows already measured are kept, and a killed row resumes its
@@ -29,9 +29,9 @@ HERE = Path(__file__).resolve().parent
 BACKBONES = ["constant_velocity", "autobots", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
              "social_gan", "directional_gan", "trajectory_transformer", "eqmotion", "social_transmotion"]
 BANDAI = "bandai-2 (real)"
-DATASETS = {
-    "synthetic": ("synthetic", {}),
+DATASETS = {  # Bandai first: its rows are the issue's question
     BANDAI: (f"bvh:{SHARED_DATA / 'bandai-motion-2-train'}", {}),
+    "synthetic": ("synthetic", {}),
 }
 # variant: (pose, extra data options, the datasets it is measured on)
 VARIANTS = {
@@ -49,10 +49,11 @@ def report_path(budget: str) -> Path:
     return HERE / ("pose_gain.md" if budget == DEFAULT_BUDGET else f"pose_gain-{budget}.md")
 
 
-def measure(backbone: str, variant: str, data: str, options: dict, budget: str, seed: int, root: Path) -> dict:
+def measure(backbone: str, variant: str, data: str, options: dict, budget: str, seed: int, root: Path,
+            row_minutes=None) -> dict:
     pose, extra, _ = VARIANTS[variant]
     return measure_model(backbone, pose, data, {**options, **extra}, budget, seed, root,
-                         name=f"{backbone}-{variant}-seed{seed}")
+                         name=f"{backbone}-{variant}-seed{seed}", row_minutes=row_minutes)
 
 
 # -- the table ---------------------------------------------------------------------------------
@@ -204,6 +205,8 @@ def main(argv=None):
     parser.add_argument("--budget", default=DEFAULT_BUDGET)
     parser.add_argument("--seeds", type=seed_list, default=seed_list(DEFAULT_SEEDS), help="default 0,1,2")
     parser.add_argument("--minutes", type=float, default=40.0, help="start no new row after this long")
+    parser.add_argument("--row-minutes", type=float, default=None,
+                        help="wall-clock cap of one row, counted across resumes (default: the budget's own caps)")
     parser.add_argument("--only", action="append", help="backbone(s) to measure")
     parser.add_argument("--data", action="append", choices=list(DATASETS), help="dataset label(s) to measure")
     parser.add_argument("--variant", action="append", choices=list(VARIANTS), help="pose variant(s) to measure")
@@ -223,7 +226,7 @@ def main(argv=None):
         if data.startswith("bvh:") and not Path(data[4:]).is_dir():
             print(f"skipping {key}: {data[4:]} is absent")
             continue
-        todo.append((key, arguments))
+        todo.append((key, (*arguments, args.row_minutes)))
     rows.fill(todo, measure, lambda r: write(r, args.budget, args.seeds), args.minutes, errors=ROW_ERRORS)
 
 

@@ -382,6 +382,7 @@ def measure_model(backbone: str, pose: str, data: str, options: dict, budget: st
     try:
         result = compare(backbone, pose=pose, **common, name=folder.name, root=folder.parent, resume=True,
                          baseline=pose == "none", say=lambda *_: None, progress=clock.progress)
+        label = label if label in result.models else next(iter(result.models))  # data without this pose: the note says so
         model, config = result.models[label].model, result.models[label].config
         steps, stopped = result.models[label].steps, stopped_by(result.models[label].metrics, folder, label)
     except RowCapped as capped:

@@ -147,3 +147,20 @@ def test_the_navigation_difference_is_paired_with_two_standard_errors():
     assert d["collision_2se"] == pytest.approx(2 * np.std([-1, 0, 0, 0] * 50, ddof=1) / np.sqrt(200))
     assert d["time_episodes"] == 100 and d["time_s"] == pytest.approx(-1.0) and d["time_2se"] == 0
     assert "outside two standard errors" in navigation.difference_text(d)
+
+
+BANDAI = Path(__file__).resolve().parents[2] / "shared" / "data" / "bandai-motion-2-train"
+
+
+@pytest.mark.skipif(not BANDAI.is_dir(), reason=f"{BANDAI} is absent (the shared real data)")
+def test_a_measured_row_keeps_each_clips_errors_for_the_bootstrap(tmp_path):
+    options = {"limit": "12", "cache": "false"}
+    row = rows.measure_model("constant_velocity", "none", f"bvh:{BANDAI}", options, "smoke", 0, tmp_path, "cv")
+    assert Path(row["run"]).name == f"cv-{row['digest']}" and row["digest"] == rows.run_digest("constant_velocity")
+    clips = row["groups"]["ade"]
+    assert 1 <= len(clips) <= 12 and all(not "/" in c for c in clips)  # one group per clip, never per window
+    assert sum(n for _, n in clips.values()) == row["test_scenes"]
+    assert row["ade"] == pytest.approx(sum(s for s, _ in clips.values()) / row["test_scenes"])
+    assert row["stopped_by"] is None and rows.stop_text(row) == "fixed budget" and not row["capped"]
+    again = rows.measure_model("constant_velocity", "none", f"bvh:{BANDAI}", options, "smoke", 0, tmp_path, "cv")
+    assert again["ade"] == row["ade"]  # the same run folder, resumed
