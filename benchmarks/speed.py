@@ -220,7 +220,7 @@ def interleaved_training(steps_of: dict, batches: dict, steps: int, device: str 
                          max_seconds: float = 20.0, min_timed: int = 1) -> dict:
     """{key: median step seconds}: each ``steps_of[key](batch, i)`` (one optimiser step) in turn on
     ``batches[key]``, the order alternating between rounds; the first, untimed, step of each is
-    counted by the FLOP counter into ``flops`` (FLOPs of the step) when given. After ``min_timed``
+    counted by the FLOP counter into ``flops`` (FLOPs of the step) when given and not there yet. After ``min_timed``
     timed rounds, no new round starts that would end after ``max_seconds`` (its length taken
     as the last one's)."""
     times = {k: [] for k in steps_of}
@@ -232,7 +232,7 @@ def interleaved_training(steps_of: dict, batches: dict, steps: int, device: str 
         last = now
         for key in (list(steps_of) if i % 2 == 0 else list(steps_of)[::-1]):
             batch = batches[key][i % len(batches[key])]
-            if i == 0 and flops is not None:
+            if i == 0 and flops is not None and key not in flops:
                 flops[key] = count_flops(lambda: steps_of[key](batch, i))
                 continue
             start = time.perf_counter()
@@ -378,6 +378,8 @@ SIDE_BY_SIDE = {
 SIDE_THREADS = (1, 2)
 SIDE_PASSES = 2  # batch-1 latency: two passes over the test scenes each, in turn
 MEMORY_TARGET_MIB = 4096
+MEMORY_THREADS = 2  # memory hardly depends on threads; two make the row quicker
+FLOPS: dict = {}  # backbone -> {side: FLOPs of a training step}, for the rows of one process
 MEMORY_KEY = "memory | autobots, batch 64, real Trajnet++ crowds"
 
 
@@ -596,7 +598,7 @@ def side_by_side(name: str, threads: int, scenes: list, references, args, second
         batches["reference"] = batches["like"]
         steps_of = {"reference": step, **steps_of}
         forwards = {"reference": (None, forward, None), **forwards}
-    flops = {}
+    flops = FLOPS.setdefault(name, {})  # counted once a model (threads change no FLOPs), the first row's warm-up
     # the latency below takes about a fifth of the row
     step_s = interleaved_training(steps_of, batches, count - 1, flops=flops, max_seconds=0.8 * seconds)
     test = reference_selection(kind, scenes[-args.latency_scenes:], training=False)
@@ -633,7 +635,7 @@ def memory_worker(path: str, fraction: float):
 
 
 def memory_row(args) -> dict:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": str(MEMORY_THREADS)}
     command = [sys.executable, __file__, "--memory-worker", "--trajnetpp", str(args.trajnetpp),
                "--fraction", str(args.fraction)]
     out = subprocess.run(command, env=env, capture_output=True, text=True)
@@ -738,8 +740,10 @@ def side_tables(rows: dict) -> list[str]:
                   "scenes/s. The roofline bound is this CPU's measured float32 matmul peak over our FLOPs per "
                   "training scene (`count_flops`, the step's forward and backward): no implementation of the same "
                   "FLOPs trains faster. *out of reach*: the target exceeds that bound.", "",
+                  "Also a target: our data path at least as fast as the reference's agent selection (*as is* / "
+                  "*like* ≥ 1).", "",
                   "| model | threads | target scenes/s | ours like | GFLOP/scene ours / reference | matmul peak GFLOP/s | "
-                  "ours % of peak | roofline scenes/s | target |", "|---|---|---|---|---|---|---|---|---|"]
+                  "ours % of peak | roofline scenes/s | target | as is / like |", "|---|---|---|---|---|---|---|---|---|---|"]
         for model in order:
             for r in sorted(side[model], key=lambda r: r["threads"]):
                 target = TARGETS[model] * r["reference"]["train_scenes_s"] if "reference" in r else None
@@ -751,7 +755,8 @@ def side_tables(rows: dict) -> list[str]:
                 lines.append(
                     f"| {r['label']} | {r['threads']} | {'not measured' if target is None else f'{target:.1f} ({TARGETS[model]}×)'} | "
                     f"{ours['train_scenes_s']:.1f} | {ours['gflop_per_scene']:.3f} / {ref_flops} | {r['peak_gflops']:.0f} | "
-                    f"{100 * ours['peak_fraction']:.1f} | {fmt(bound)} | {verdict} |")
+                    f"{100 * ours['peak_fraction']:.1f} | {fmt(bound)} | {verdict} | "
+                    f"{r['as is']['train_scenes_s'] / ours['train_scenes_s']:.2f} |")
     memory = next((r for k, r in rows.items() if k == MEMORY_KEY), None)
     if memory:
         met = "met" if memory["peak_rss_mib"] <= memory["target_mib"] else "**not met**"
@@ -926,7 +931,11 @@ def main():
     budget = Budget(args.minutes)
     started = time.perf_counter()
     command = "python benchmarks/speed.py" + "".join(f" {a}" for a in sys.argv[1:])
-    todo = lambda key, need=(): args.remeasure or not rows.done(key) or any(k not in rows.rows[key] for k in need)  # noqa: E731
+
+    def todo(key: str, need=()) -> bool:
+        """Measure ``key``: not stored, stale, lacking a field of ``need``, or --remeasure."""
+        return args.remeasure or not rows.done(key) or any(k not in rows.rows[key] for k in need)
+
     references = None
     if args.references is not None:
         import parity
@@ -970,7 +979,7 @@ def main():
         if budget.left() > 30:
             t0 = time.perf_counter()
             rows.add(MEMORY_KEY, {**memory_row(args), "command": command, "seconds": time.perf_counter() - t0,
-                                  "target_mib": MEMORY_TARGET_MIB})
+                                  "target_mib": MEMORY_TARGET_MIB, "threads": MEMORY_THREADS})
         else:
             cut.append(MEMORY_KEY)
     torch.set_num_threads(args.threads)
