@@ -1,32 +1,33 @@
-"""Training throughput, batch-1 latency, pose overhead, FLOPs and memory of every backbone → benchmarks/speed.md.
+"""Training throughput against the reference trainers, batch-1 latency, pose overhead, FLOPs and memory → benchmarks/speed.md.
 
-    python benchmarks/speed.py [--threads 2] [--steps 3] [--latency-scenes 20] [--backbones a,b] [--data synthetic]
+    python benchmarks/speed.py --references DIR [--minutes 10] [--fraction 0.2] [--out PATH]
+    python benchmarks/speed.py --report-only
 
-One command regenerates the whole file; each measured variant is a row of benchmarks/results/speed.json
-(``--report-only`` rewrites the Markdown from those rows).
-What it measures, per registered backbone, in our configuration and — where the issue names one —
-the reference implementation's configuration (social_lstm: n 16, two-layer grid embedding
-1024 → 256; directional_gan: k 3; autobots: AutoBot-Joint K 6, hidden 128, tx 384, 16 heads,
-batch 64, which is our default):
+DIR holds clones of vita-epfl/trajnetplusplusbaselines and roggirg/AutoBots (parity.py's; imported
+from there, none of their code copied here); without it the reference columns say "not measured".
+Each measured row is kept in benchmarks/results/speed.json (``--out PATH``: PATH and its rows beside
+it, as PATH with the suffix .json), so a killed or time-boxed run resumes where it stopped; rows
+stored and current are not measured again unless ``--remeasure``. In this order, while the
+``--minutes`` time box lasts (fewer timed steps first, then fewer rows, the cut ones named in the
+report):
 
-- train scenes/s: the median over ``--steps`` optimiser steps (after one untimed step) of the
-  trainer's step (forward, loss, backward, clipping, Adam; the GANs' own ``training_step``) on
-  prebuilt batches of the backbone's training batch size; the model without and with 3D pose
-  step in turn (interleaved), so machine load hits both alike, and the pose overhead is the ratio
-  of the two medians;
-- batch-1 latency: ``socialpose_core.latency.measure_latency`` (the one latency measurement of the
-  project: ``torch.inference_mode``, eval mode, one test scene per forward, warm-up untimed); the
-  two models' passes alternate (one pass each, ``--passes`` times), the figure is the mean ± std of
-  the passes;
-- FLOPs per scene (``torch.utils.flop_counter``: matmuls, attention, convolutions, plus the sparse
-  grid embedding's ``embedding_bag``) of a training step and of a batch-1 forward, and the
-  fraction of this CPU's measured float32 matmul peak they run at;
-- fast path == eager path: the predictions of the fast paths (AutoBots' mask-free / per-class
-  decoder paths, the grid poolings' sparse embedding) against the plain eager path, to 1e-5;
-- peak RSS of autobots + 3D pose training at batch 64 through ``engine.trainer.train``, a 1-epoch
-  and a 3-epoch run, each in its own process.
-
-Where a CUDA GPU is available the same models are timed there too and the table gains a GPU column.
+- side by side (``SIDE_BY_SIDE``: vanilla, directional and social LSTM, directional Social-GAN k 3,
+  AutoBot-Joint K 6, each in the reference run's configuration and batch size), at 1 and 2 threads,
+  on a seeded ``--fraction`` of the real Trajnet++ training files: the reference trainer's step, ours
+  on the reference's agent selection ("like": neighbours never within 6 m dropped, the 6 nearest for
+  AutoBots) and ours through the CLI's data path ("as is": every pedestrian), stepping in turn on the
+  same scenes (data loading excluded on both sides); the median step, after one untimed step that
+  the FLOP counter watches; then batch-1 latency of the reference and ours, in turn; the targets
+  (``TARGETS``) and the roofline (this CPU's measured float32 matmul peak over our FLOPs per scene);
+- memory: AutoBots' peak RSS at batch 64 on the largest real crowds of the sample, in its own process;
+- every backbone (synthetic scenes of ~10 agents, ``--threads``), as before: the model without and
+  with 3D pose in turn (train scenes/s, pose overhead), batch-1 latency
+  (``socialpose_core.latency.measure_latency``), FLOPs per scene of a training step and a batch-1
+  forward (``count_flops``: matmuls, attention, convolutions, the sparse grid embedding's
+  ``embedding_bag``) and the fraction of the matmul peak they run at, fast path == eager path to
+  1e-5; then autobots + 3D pose training memory at batch 64 through ``engine.trainer.train`` (1 and 3
+  epochs, and with ``checkpoint_decoder``), each in its own process. Where a CUDA GPU is available
+  the same models are timed there too and the table gains a GPU column.
 """
 
 from __future__ import annotations
@@ -46,15 +47,7 @@ sys.path.insert(0, str(HERE))
 
 from rows import SHARED_DATA, Rows, report  # noqa: E402
 
-# The reference implementations' figures (issue 9: 2 cores, torch 2.13 CPU, OMP_NUM_THREADS=2,
-# real Trajnet++ scenes of ~10 agents; about ±50 % between runs): train scenes/s, batch-1 ms.
-REFERENCES = {
-    "vanilla_lstm": ("trajnetplusplusbaselines vanilla LSTM", (31, 50), "12"),
-    "directional_lstm": ("trajnetplusplusbaselines directional LSTM", (15, 21), "24–32"),
-    "social_lstm": ("trajnetplusplusbaselines social LSTM (n 16, two-layer 1024)", (1.6, 2.2), "68"),
-    "directional_gan": ("trajnetplusplusbaselines Social-GAN (directional, k 3)", (1.6, 4.4), "115 (3 modes)"),
-    "autobots": ("AutoBots reference (AutoBot-Joint, K 6, hidden 128, tx 384, 16 heads, batch 64)", (8, 8), "26 (6 modes)"),
-}
+# ours / the reference trainer in training scenes/s (issue 19), side by side on real Trajnet++ scenes
 TARGETS = {"vanilla_lstm": 20, "directional_lstm": 20, "social_lstm": 20, "directional_gan": 20, "autobots": 5}
 
 
@@ -376,6 +369,7 @@ SIDE_BY_SIDE = {
     "directional_gan": ("Social-GAN directional k 3", "sgan", 8, 1.5),
 }
 SIDE_THREADS = (1, 2)
+SECONDS_PER_WEIGHT = 12.0  # the least a side-by-side row takes, per unit of its weight
 SIDE_PASSES = 2  # batch-1 latency: two passes over the test scenes each, in turn
 MEMORY_TARGET_MIB = 4096
 MEMORY_THREADS = 2  # memory hardly depends on threads; two make the row quicker
@@ -454,7 +448,7 @@ class References:
                 ref.train()
                 trainer.train_batch(*trajnetpp_inputs(batch))
 
-            return step, ReferenceForward(ref, lambda m, b: parity.run_trajnetpp(m, b))
+            return step, as_module(ref, lambda m, b: parity.run_trajnetpp(m, b))
         if kind == "sgan":
             ref = self._sgan(seed)
             g = torch.optim.Adam(ref.generator.parameters(), lr=1e-3, weight_decay=1e-4)
@@ -470,7 +464,7 @@ class References:
                 trainer.train_batch(*inputs, step_type="g")
                 trainer.train_batch(*inputs, step_type="d")
 
-            return step, ReferenceForward(ref, sgan_forward)
+            return step, as_module(ref, sgan_forward)
         ref = parity.build_autobot(self.autobot, seed)
         optimiser = torch.optim.Adam(ref.parameters(), lr=7.5e-4, eps=1e-4)  # process_args.py defaults
 
@@ -486,7 +480,7 @@ class References:
             torch.nn.utils.clip_grad_norm_(ref.parameters(), 5.0)
             optimiser.step()
 
-        return step, ReferenceForward(ref, lambda m, b: m(*parity.autobot_inputs(b, m._M + 1)))
+        return step, as_module(ref, lambda m, b: m(*parity.autobot_inputs(b, m._M + 1)))
 
     def _sgan(self, seed: int):
         """sgan/trainer.py's model for ``--type directional --k 3`` (its other arguments at their defaults)."""
@@ -505,24 +499,20 @@ class References:
         return self.sgan.SGAN(generator=generator, discriminator=discriminator, g_steps=1, d_steps=1, k=3)
 
 
-def _reference_forward_module():
+def as_module(ref, call):
+    """The reference model ``ref`` as ``module(batch)`` = ``call(ref, batch)``, so that
+    ``measure_latency`` times it as it times ours."""
     import torch
 
     class ReferenceForward(torch.nn.Module):
-        """A reference model as ``module(batch)``, so that ``measure_latency`` times it as ours."""
-
-        def __init__(self, ref, call):
+        def __init__(self):
             super().__init__()
-            self.ref, self.call = ref, call
+            self.ref = ref
 
         def forward(self, batch):
-            return self.call(self.ref, batch)
+            return call(self.ref, batch)
 
-    return ReferenceForward
-
-
-def ReferenceForward(ref, call):  # noqa: N802 - a class made on first use (torch imports late here)
-    return _reference_forward_module()(ref, call)
+    return ReferenceForward()
 
 
 def trajnetpp_inputs(batch):
@@ -831,23 +821,6 @@ def tables(rows: dict) -> list[str]:
         t = rs.get("train_overhead")
         lines.append(f"| {rs['backbone']} | {rs['configuration']} | {'—' if t is None else f'{100 * t:+.1f} %'} | "
                      f"{100 * rs['latency_overhead']:+.1f} % |")
-    against = []
-    for name, (ref, (lo, hi), ref_ms) in REFERENCES.items():
-        mine = sorted((r["configuration"], r) for r in results.values() if r["backbone"] == name)
-        if not mine:
-            continue
-        label, rs = next((m for m in mine if m[0].startswith("reference")), mine[0])
-        r = rs["none"]
-        ratio = r["train_scenes_s"] / hi if r["train_scenes_s"] else None
-        against.append(f"| {ref} | {lo}–{hi} | {fmt(r['train_scenes_s'])} ({label}) | "
-                       f"{'—' if ratio is None else f'{ratio:.1f}×'} | ≥ {TARGETS[name]}× | {ref_ms} | "
-                       f"{r['latency_ms']:.1f} |")
-    if against:
-        lines += ["", "### Against the reference implementations (issue 9's figures)", "",
-                  "The references were measured with 2 threads on an idle machine of this kind; the ratio uses the "
-                  "*best* reference figure (the top of its range) and our figure at the row's thread count.", "",
-                  "| reference | reference train scenes/s | ours (same configuration) | ratio | target | "
-                  "reference batch-1 ms | ours batch-1 ms |", "|---|---|---|---|---|---|---|", *against]
     lines += memory_lines(memory)
     lines += ["", "### Notes", "",
               "- *fast − eager*: the largest difference of the predictions (predicted agents' positions, "
@@ -950,8 +923,9 @@ def main():
         torch.set_num_threads(t)
         peaks[t] = matmul_peak(t)
     need = ("reference",) if references else ()
-    side = [(side_key(n, t), n, t) for n in (m.strip() for m in args.models.split(",") if m.strip())
-            for t in side_threads if todo(side_key(n, t), need)]
+    # every model at one thread first, then at two: when the time box is short, the 2-thread rows go
+    side = [(side_key(n, t), n, t) for t in side_threads for n in (m.strip() for m in args.models.split(",") if m.strip())
+            if todo(side_key(n, t), need)]
     cut, measured = [], []
     memory = "autobots" in args.models and not args.no_rss and todo(MEMORY_KEY)
     if side:
@@ -960,10 +934,12 @@ def main():
         weights = {key: SIDE_BY_SIDE[n][3] * (0.6 if t > 1 else 1.0) for key, n, t in side}
         for key, name, threads in side:
             left = sum(weights[k] for k, _, _ in side if k not in measured and k not in cut)
-            share = budget.share(weights[key], left, reserve=45.0 if memory else 0.0)
-            if share < 8 * weights[key] or len(scenes) < 2 * SIDE_BY_SIDE[name][2]:  # not one step each
+            reserve = 45.0 if memory else 0.0
+            least = SECONDS_PER_WEIGHT * weights[key]  # one untimed and one timed step of each side, and latency
+            if budget.left() - reserve < least or len(scenes) < 2 * SIDE_BY_SIDE[name][2]:
                 cut.append(key)
                 continue
+            share = max(least, budget.share(weights[key], left, reserve))
             t0, load = time.perf_counter(), os.getloadavg()[0]
             r = side_by_side(name, threads, scenes, references, args, share, peaks[threads])
             measured.append(key)
