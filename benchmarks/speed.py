@@ -210,10 +210,11 @@ def fast_equals_eager(model, batches) -> float:
 
 
 def interleaved_training(steps_of: dict, batches: dict, steps: int, device: str = "cpu", flops: dict = None,
-                         max_seconds: float = 20.0, min_timed: int = 1) -> dict:
+                         max_seconds: float = 20.0, min_timed: int = 1, timed: dict = None) -> dict:
     """{key: median step seconds}: each ``steps_of[key](batch, i)`` (one optimiser step) in turn on
     ``batches[key]``, the order alternating between rounds; the first, untimed, step of each is
-    counted by the FLOP counter into ``flops`` (FLOPs of the step) when given and not there yet. After ``min_timed``
+    counted by the FLOP counter into ``flops`` (FLOPs of the step) when given and not there yet;
+    ``timed`` gets the number of timed steps of each. After ``min_timed``
     timed rounds, no new round starts that would end after ``max_seconds`` (its length taken
     as the last one's)."""
     times = {k: [] for k in steps_of}
@@ -236,6 +237,8 @@ def interleaved_training(steps_of: dict, batches: dict, steps: int, device: str 
                 torch.cuda.synchronize()
             if i:
                 times[key].append(time.perf_counter() - start)
+    if timed is not None:
+        timed.update({k: len(v) for k, v in times.items()})
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -590,7 +593,8 @@ def side_by_side(name: str, threads: int, scenes: list, references, args, second
         forwards = {"reference": (None, forward, None), **forwards}
     flops = FLOPS.setdefault(name, {})  # counted once a model (threads change no FLOPs), the first row's warm-up
     # the latency below takes about a fifth of the row
-    step_s = interleaved_training(steps_of, batches, count - 1, flops=flops, max_seconds=0.8 * seconds)
+    timed = {}
+    step_s = interleaved_training(steps_of, batches, count - 1, flops=flops, max_seconds=0.8 * seconds, timed=timed)
     test = reference_selection(kind, scenes[-args.latency_scenes:], training=False)
     latency = interleaved_latency(forwards, {k: [make_batch(config, [s]) for s in test] for k in forwards},
                                   SIDE_PASSES)
@@ -598,7 +602,7 @@ def side_by_side(name: str, threads: int, scenes: list, references, args, second
            "latency_scenes": len(test),
            "agents": {k: statistics.fmean(int(b.agent_valid.sum()) / b.B for b in v) for k, v in batches.items()},
            "padded_agents": {k: statistics.fmean(b.N for b in v) for k, v in batches.items()},
-           "timed_steps": len(range(1, count)), "seconds": time.perf_counter() - started}
+           "timed_steps": min(timed.values()), "seconds": time.perf_counter() - started}
     for key, sec in step_s.items():
         per_step = 2 * size if key == "reference" and kind == "sgan" else size
         row[key] = {"train_scenes_s": per_step / sec, "step_s": sec, "gflop_per_scene": flops[key] / per_step / 1e9,

@@ -27,6 +27,7 @@ def test_speed_runs_tiny_into_out_without_references(tmp_path):
     row = rows["side by side | vanilla_lstm | 1 thread"]
     assert "reference" not in row and row["like"]["latency_ms"] > 0
     assert row["like"]["train_scenes_s"] > 0 and row["as is"]["train_scenes_s"] > 0 and row["threads"] == 1
+    assert row["timed_steps"] == 1
     assert rows["run | last"]["cut"] == []
     report = out.read_text()
     line = next(x for x in report.splitlines() if x.startswith("| vanilla LSTM | 1 | 8 |"))
@@ -37,3 +38,16 @@ def test_speed_runs_tiny_into_out_without_references(tmp_path):
                            text=True, cwd=tmp_path, timeout=120)
     assert again.returncode == 0, again.stderr[-2000:]
     assert out.read_text() == report
+
+
+@pytest.mark.skipif(not HOTEL.is_file(), reason="../shared/data/trajnetpp-real is absent")
+def test_a_spent_time_box_cuts_rows_and_the_report_names_them(tmp_path):
+    out = tmp_path / "speed.md"
+    args = ["--models", "vanilla_lstm", "--side-threads", "1", "--trajnetpp", str(HOTEL), "--fraction", "0.1",
+            "--no-table", "--no-rss", "--minutes", "0", "--out", str(out)]
+    run = subprocess.run([sys.executable, str(SPEED), *args], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = json.loads(out.with_suffix(".json").read_text())
+    assert rows["run | last"]["cut"] == ["side by side | vanilla_lstm | 1 thread"]
+    assert "side by side | vanilla_lstm | 1 thread" not in rows
+    assert "cut to stay within it" in out.read_text()
