@@ -24,7 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import stats  # noqa: E402
-from rows import SHARED_DATA, Rows, machine_text, measure_model, report, stop_text, table_errors  # noqa: E402
+from rows import SHARED_DATA, Rows, machine_text, measure_model, report, seeds_stop_text, table_errors  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 SCENES = ["eth", "hotel", "univ", "zara1", "zara2"]
@@ -116,8 +116,7 @@ def stops(rows: dict) -> list[str]:
             seeds = found.get((backbone, scene))
             if not seeds or backbone == "constant_velocity":
                 continue
-            each = "; ".join(f"seed {s}: {stop_text(r)}, {r.get('steps', '–')} steps, "
-                             f"{(r.get('seconds') or 0) / 60:.0f} min" for s, r in sorted(seeds.items()))
+            each = seeds_stop_text(seeds)
             lines.append(f"| {backbone} | {scene} | {each} |")
     return lines
 

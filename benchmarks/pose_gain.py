@@ -23,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import stats  # noqa: E402
-from rows import (SHARED_DATA, Rows, StaleRun, measure_model, report, stop_text,  # noqa: E402
+from rows import (SHARED_DATA, Rows, StaleRun, measure_model, report, seeds_stop_text,  # noqa: E402
                   table_errors)
 
 HERE = Path(__file__).resolve().parent
@@ -133,8 +133,7 @@ def stops(rows: dict) -> list[str]:
             if not seeds or backbone == "constant_velocity":
                 continue
             budget = next(iter(seeds.values())).get("budget") or "unrecorded"
-            each = "; ".join(f"seed {s}: {stop_text(r)}, {r.get('steps', '–')} steps, "
-                             f"{(r.get('seconds') or 0) / 60:.0f} min" for s, r in sorted(seeds.items()))
+            each = seeds_stop_text(seeds)
             lines.append(f"| {data} | {backbone} | {VARIANT_LABEL[variant]} | {budget} | {each} |")
     return lines
 

@@ -439,6 +439,12 @@ def stop_text(row: dict) -> str:
     return "converged (patience)" if reason == "patience" else f"ran its schedule ({reason})"
 
 
+def seeds_stop_text(seeds: dict) -> str:
+    """How each seed's training ended, its optimiser steps and wall time: ``{seed: row}`` in one cell."""
+    return "; ".join(f"seed {s}: {stop_text(r)}, {r.get('steps', '–')} steps, {(r.get('seconds') or 0) / 60:.0f} min"
+                     for s, r in sorted(seeds.items()))
+
+
 def fmt(value, digits: int = 2) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 

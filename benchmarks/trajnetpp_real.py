@@ -22,7 +22,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import stats  # noqa: E402
-from rows import SHARED_DATA, Rows, measure_model, report, stop_text, table_errors  # noqa: E402
+from rows import SHARED_DATA, Rows, measure_model, report, seeds_stop_text, table_errors  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 SOURCE = SHARED_DATA / "trajnetpp-real" / "trajdata" / "train"
@@ -114,9 +114,7 @@ def stops(rows: dict) -> list[str]:
     lines = ["| backbone | per seed: how it stopped, optimiser steps, wall time |", "|---|---|"]
     for backbone, seeds in collect(rows).items():
         if backbone != "constant_velocity":
-            lines.append(f"| {backbone} | " + "; ".join(f"seed {s}: {stop_text(r)}, {r.get('steps', '–')} steps, "
-                                                      f"{(r.get('seconds') or 0) / 60:.0f} min"
-                                                      for s, r in sorted(seeds.items())) + " |")
+            lines.append(f"| {backbone} | {seeds_stop_text(seeds)} |")
     return lines
 
 
