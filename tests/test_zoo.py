@@ -101,7 +101,7 @@ def test_a_bandai_model_carries_its_licence_and_attribution():
 
 def test_zoo_name_resolves_to_the_verified_weights(on_path):
     assert resolve_checkpoint_path(f"zoo:{NAME}") == on_path / f"{NAME}.safetensors"
-    with pytest.raises(CheckpointError, match=f"zoo:nope: no such model in the zoo \\(it holds {NAME}"):
+    with pytest.raises(CheckpointError, match=f"zoo:nope: no such model in the zoo \\(it holds [^)]*{NAME}"):
         resolve_checkpoint_path("zoo:nope")
     with pytest.raises(CheckpointError, match="entry name"):
         resolve_checkpoint_path("zoo:../etc")
@@ -151,7 +151,8 @@ def test_the_list_marks_stale_and_unconverged_entries(zoo, tmp_path, monkeypatch
     from socialpose_zoo.command import list_rows
 
     monkeypatch.setenv(ZOO_PATH_ENV, str(zoo))
-    header, row = list_rows()
+    header, *rows = list_rows()
+    (row,) = [r for r in rows if r[0] == NAME]  # beside the shipped entries
     assert header[:4] == ["name", "backbone", "pose", "data"]
     assert row[:4] == [NAME, "vanilla_lstm", "3d", "synthetic"] and row[-1] == "current, unconverged"
     copy = tmp_path / "zoo"
@@ -162,7 +163,7 @@ def test_the_list_marks_stale_and_unconverged_entries(zoo, tmp_path, monkeypatch
     meta["code_digest"] = "000000000000"
     (copy / f"{NAME}.json").write_text(json.dumps(meta))
     monkeypatch.setenv(ZOO_PATH_ENV, str(copy))
-    assert list_rows()[1][-1] == "stale, unconverged"
+    assert [r for r in list_rows()[1:] if r[0] == NAME][0][-1] == "stale, unconverged"
 
 
 def test_the_zoo_command_comes_from_the_plugin(on_path):
