@@ -239,6 +239,55 @@ with devices.use(runtime):
                     torch.cuda.empty_cache()
             except Exception as exc:  # one backbone's failure is a row, not the end of the check
                 write(f"| {name} | {pose} | – | failed: {type(exc).__name__}: {str(exc).splitlines()[0][:120]} | | | |")
+
+# The GPU batch sweep: TrainDefaults.gpu_batch_size is the smallest batch within 10 % of the best
+# scenes/s seen here (pose none; 1, 4 and 16 times the recipe's batch, at most the scenes at hand).
+write("\n| backbone | scenes/s at batch (pose none) | suggested gpu_batch_size |\n|---|---|---|")
+for name in names:
+    if time.time() > until:
+        write(f"| {name} | (stage time up) | |")
+        continue
+    try:
+        cls = manager.backbone(name)
+        base = resolve_config(cls, pose="none", budget="smoke" if dry else "small", data="synthetic")
+        seen = {}
+        for size in sorted({min(base.batch_size * k, len(data.train)) for k in (1, 4, 16)}):
+            if time.time() > until:
+                break
+            config = resolve_layout(attrs.evolve(base, batch_size=size), data.train)
+            model = make_model(config).to(dev)
+            optimizers, _ = make_optimizers(model, config)
+            params = [p for p in model.parameters() if p.requires_grad]
+            if not params:
+                break
+            batch = runtime.batch(make_batch(config, data.train[:size]))
+            times = []
+            for step in range(steps // 2 + 2):
+                sync()
+                start = time.perf_counter()
+                if model.backbone.training_step(model, batch, optimizers, step) is None:
+                    loss = model.backbone.loss(devices.as_float32(model(batch)), batch).float()
+                    for o in optimizers:
+                        o.zero_grad(set_to_none=True)
+                    loss.backward()
+                    for o in optimizers:
+                        o.step()
+                sync()
+                if step >= 2:
+                    times.append(time.perf_counter() - start)
+            seen[size] = batch.B / statistics.median(times)
+            del model, optimizers, batch
+            if runtime.on_cuda:
+                torch.cuda.empty_cache()
+        if seen:
+            best = max(seen.values())
+            suggested = min(b for b, r in seen.items() if r >= 0.9 * best)
+            rates.setdefault("gpu_batch", {})[name] = {"scenes_per_s": seen, "suggested": suggested}
+            write(f"| {name} | " + ", ".join(f"{r:.0f} at {b}" for b, r in seen.items()) + f" | {suggested} |")
+        else:
+            write(f"| {name} | (no trainable weights) | |")
+    except Exception as exc:
+        write(f"| {name} | failed: {type(exc).__name__}: {str(exc).splitlines()[0][:120]} | |")
 json.dump(rates, open(os.path.join(work, "rates.json"), "w"))
 if runtime.on_cuda:
     write(f"\nPeak GPU memory of the stage: {torch.cuda.max_memory_allocated(dev) / 2**20:.0f} MiB. "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -35,5 +36,7 @@ def test_cpu_dry_run_writes_every_section(tmp_path):
         assert heading in text, heading
     assert "| constant_velocity | 4 | 0 | 0 |" in text  # the contract tests it selects passed on the device
     assert "| autobots | 3d |" in text and "failed:" not in text
+    assert "| backbone | scenes/s at batch (pose none) | suggested gpu_batch_size |" in text
+    assert re.search(r"\| autobots \| \d+ at \d+(, \d+ at \d+)* \| \d+ \|", text)  # the GPU batch sweep
     assert "| baseline |" in text and "| pose |" in text
     assert "evaluated again with `--device cpu`" in text and "(within 1e-4)" in text
