@@ -45,6 +45,7 @@ class RunResult:
     note: str = ""
     dataset: str = ""
     protocol: str = ""
+    data_seconds: float = 0.0  # reading (or generating) the scenes, before any training
 
     def gain(self) -> dict:
         """Relative change of each headline metric, pose model against baseline (negative = better)."""
@@ -151,7 +152,9 @@ def compare(
     data = data if isinstance(data, str) else join_data_specs(data)
     cls = get_manager().backbone(backbone)
     pose_config = resolve_config(cls, pose=pose, budget=budget, data=data, data_options=data_options, **overrides)
+    started = time.perf_counter()
     dataset = load_data(data, data_options)
+    data_seconds = time.perf_counter() - started
     kinds = dataset.pose_kinds()
     note = ""
     if pose != "none" and pose not in kinds:
@@ -183,7 +186,8 @@ def compare(
     scenes = split_scenes(pose_config, dataset)
     if not scenes["train"] or not scenes["test"]:
         raise ConfigError(f"{dataset.name}: {len(scenes['train'])} training and {len(scenes['test'])} test scenes; both must be non-empty")
-    result = RunResult(folder=folder, models={}, note=note, dataset=dataset.name, protocol=dataset.protocol.describe())
+    result = RunResult(folder=folder, models={}, note=note, dataset=dataset.name, protocol=dataset.protocol.describe(),
+                       data_seconds=data_seconds)
     for label, config in configs.items():
         start = time.perf_counter()
         trained = train(config, scenes, folder / label, resume=resume, progress=progress(label) if progress else None)
@@ -294,7 +298,9 @@ def _write_outputs(result: RunResult, test_scenes: list):
         lines += ["## Per dataset", "", "Each test split scored alone (the table above: their union).", "",
                   _markdown_table(*per_dataset), ""]
     lines += ["## Per trajectory type", "", _group_table(result, "by_traj_type"), "",
-              "## Per agent class", "", _group_table(result, "by_agent_class"), "", "## Training", ""]
+              "## Per agent class", "", _group_table(result, "by_agent_class"), "", "## Training", "",
+              f"- data: {result.data_seconds:.1f} s to read or generate the scenes (the dataset cache makes a "
+              "second read fast)"]
     for l, m in result.models.items():
         lines.append(f"- {l}: {m.steps} optimiser steps, stopped by {m.stopped_by}, {m.seconds:.1f} s "
                      f"({m.test_seconds:.1f} s of it testing), checkpoint `{m.best_path.relative_to(folder)}` "
