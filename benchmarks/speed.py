@@ -45,7 +45,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from rows import SHARED_DATA, Rows, report  # noqa: E402
+from rows import SHARED_DATA, Rows, fmt, report  # noqa: E402
 
 # ours / the reference trainer in training scenes/s (issue 19), side by side on real Trajnet++ scenes
 TARGETS = {"vanilla_lstm": 20, "directional_lstm": 20, "social_lstm": 20, "directional_gan": 20, "autobots": 5}
@@ -638,10 +638,6 @@ def memory_row(args) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def fmt(x, digits=1):
-    return "—" if x is None else f"{x:.{digits}f}"
-
-
 def write_markdown(path: Path, rows: Rows):
     measured = [r for r in rows.rows.values() if "command" in r and "cut" not in r]
     runs = [r for r in measured if "settings" in r]
@@ -749,7 +745,7 @@ def side_tables(rows: dict) -> list[str]:
                 lines.append(
                     f"| {r['label']} | {r['threads']} | {'not measured' if target is None else f'{target:.1f} ({TARGETS[model]}×)'} | "
                     f"{ours['train_scenes_s']:.1f} | {ours['gflop_per_scene']:.3f} / {ref_flops} | {r['peak_gflops']:.0f} | "
-                    f"{100 * ours['peak_fraction']:.1f} | {fmt(bound)} | {verdict} | "
+                    f"{100 * ours['peak_fraction']:.1f} | {fmt(bound, 1)} | {verdict} | "
                     f"{r['as is']['train_scenes_s'] / ours['train_scenes_s']:.2f} |")
     memory = next((r for k, r in rows.items() if k == MEMORY_KEY), None)
     if memory:
@@ -811,13 +807,13 @@ def tables(rows: dict) -> list[str]:
     for key, rs in sorted(results.items()):
         for pose in ("none", "3d"):
             r = rs[pose]
-            peak_t = fmt(100 * r["train_peak_fraction"]) if r["train_peak_fraction"] is not None else "—"
-            line = (f"| {rs['backbone']} | {rs['configuration']} | {pose} | {r['batch_size']} | {fmt(r['train_scenes_s'])} | "
+            peak_t = fmt(100 * r["train_peak_fraction"], 1) if r["train_peak_fraction"] is not None else "–"
+            line = (f"| {rs['backbone']} | {rs['configuration']} | {pose} | {r['batch_size']} | {fmt(r['train_scenes_s'], 1)} | "
                     f"{r['latency_ms']:.2f} ± {r['latency_std_ms']:.2f} | {r['train_gflop_per_scene']:.3f} | {peak_t} | "
-                    f"{r['infer_gflop_per_scene']:.3f} | {fmt(100 * r['infer_peak_fraction'])} | {r['fast_vs_eager']:.1e} |")
+                    f"{r['infer_gflop_per_scene']:.3f} | {fmt(100 * r['infer_peak_fraction'], 1)} | {r['fast_vs_eager']:.1e} |")
             for d in devices:
                 line += (f" {fmt(r.get(f'{d}_latency_ms'), 2)} ± {fmt(r.get(f'{d}_latency_std_ms'), 2)} | "
-                         f"{fmt(r.get(f'{d}_train_scenes_s'))} |")
+                         f"{fmt(r.get(f'{d}_train_scenes_s'), 1)} |")
             lines.append(line)
     lines += ["", "### Pose overhead (3D pose, Social-Pose encoder, interleaved medians)", "",
               "| backbone | configuration | training time | batch-1 latency |", "|---|---|---|---|"]
