@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from socialpose_core.datasets.cache import file_sha256
 from socialpose_core.engine.config import ConfigError
 
 FORMATS = ("torchscript", "onnx")
@@ -441,7 +442,7 @@ def export_checkpoint(checkpoint, format: str, out, num_agents: int = DEFAULT_AG
         raise ExportError(f"none of the {len(pool)} test scenes has at most {num_agents} agents; raise --agents")
     expected = predictor.predict_many(check)  # also checks the scenes' protocol, pose and skeleton
     module, metadata = build_export(predictor, num_agents)
-    metadata["checkpoint"] = {"path": str(predictor.path), "sha256": _checkpoint_sha(predictor.path)}
+    metadata["checkpoint"] = {"path": str(predictor.path), "sha256": file_sha256(predictor.path)}
     out = Path(out)
     example = [torch.from_numpy(a) for a in scene_inputs(check[:TRACE_BATCH], metadata)]
     _write(module, example, metadata, format, out)
@@ -614,16 +615,6 @@ def compare_with_predictor(exported: ExportedModel, scenes: Sequence, expected: 
                 worst = max(worst, float(np.abs(traj[b, :k][ok] - want.traj[ok]).max()),
                             float(np.abs(probs[b, :k][ok] - want.probs[ok]).max()))
     return worst
-
-
-def _checkpoint_sha(path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def synthetic_scenes(predictor, count: int, num_agents: int, seed: int = 0) -> list:

@@ -142,8 +142,8 @@ def _one_file_with_counted_hashes(tmp_path, monkeypatch):
     src = tmp_path / "d.txt"
     src.write_text("one")
     reads = []
-    sha = cache._sha256
-    monkeypatch.setattr(cache, "_sha256", lambda p: reads.append(p) or sha(p))
+    sha = cache.file_sha256
+    monkeypatch.setattr(cache, "file_sha256", lambda p: reads.append(p) or sha(p))
     return src, reads
 
 

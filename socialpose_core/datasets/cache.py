@@ -134,7 +134,8 @@ def cache_dir() -> Optional[Path]:
     return Path(value) if value else Path.home() / ".cache" / "socialpose"
 
 
-def _sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB blocks (the cache's content hashes, checkpoints, zoo weights)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -153,7 +154,7 @@ def _content_hash(path: Path, index: dict) -> tuple[str, bool]:
             and st.st_ctime_ns < entry[4] - RACY_SECONDS * 1e9):
         return entry[5], False
     hashed_at = time.time_ns()
-    digest = _sha256(path)
+    digest = file_sha256(path)
     index[key] = stamp + [hashed_at, digest]
     return digest, True
 

@@ -21,8 +21,9 @@ import tempfile
 from pathlib import Path
 from typing import Optional
 
+from socialpose_core.datasets.cache import file_sha256
 from socialpose_zoo.entries import (ENTRY_FORMAT, MANIFEST, MANIFEST_FORMAT, SHIPPED, Entry, ZooError, check_name,
-                                    file_sha256, read_json, read_manifest)
+                                    read_json, read_manifest)
 
 # A wheel must stay under 30 MB and safetensors hardly compress: the weights of one entry, and of
 # all entries of a folder together, are capped below that.

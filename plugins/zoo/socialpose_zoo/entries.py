@@ -11,13 +11,13 @@ first to hold a name wins. Everything is read from disk: nothing is downloaded.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
 from pathlib import Path
 from typing import Optional
 
+from socialpose_core.datasets.cache import file_sha256
 from socialpose_core.engine.checkpoint import CheckpointError
 
 MANIFEST = "manifest.json"
@@ -124,14 +124,6 @@ class Entry:
         except Exception:  # the backbone's plugin is not installed
             return "backbone not installed"
         return "current" if now == self.metadata["code_digest"] else "stale"
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def entries(folders: Optional[list] = None) -> dict[str, Entry]:
