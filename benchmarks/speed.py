@@ -9,7 +9,7 @@ Each measured row is kept in benchmarks/results/speed.json (``--out PATH``: PATH
 it, as PATH with the suffix .json), so a killed or time-boxed run resumes where it stopped; rows
 stored and current are not measured again unless ``--remeasure``. In this order, while the
 ``--minutes`` time box lasts (fewer timed steps first, then fewer rows, the cut ones named in the
-report):
+report; a row starts only when the time it took when last measured, else a minute, is left):
 
 - side by side (``SIDE_BY_SIDE``: vanilla, directional and social LSTM, directional Social-GAN k 3,
   AutoBot-Joint K 6, each in the reference run's configuration and batch size), at 1 and 2 threads,
@@ -303,19 +303,25 @@ def peak_rss(epochs: int, threads: int, recompute: bool = False) -> float:
 # -- the run -----------------------------------------------------------------------------------
 
 
+EAGER_CHECK_SCENES = 8
+
+
 def bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_scenes, args, peak, devices):
     import torch
 
     from socialpose_core.engine.trainer import make_batch
 
     rows = {}
-    models, train_batches, test_batches = {}, {}, {}
+    models, train_batches, test_batches, check_batches = {}, {}, {}, {}
     for pose in ("none", "3d"):
         config, model, optimizers = build(name, backbone_config, pose, batch_size, train_scenes)
         size = config.batch_size
         models[pose] = (config, model, optimizers)
         train_batches[pose] = [make_batch(config, train_scenes[i:i + size]) for i in range(0, 2 * size, size)]
         test_batches[pose] = [make_batch(config, [s]) for s in test_scenes[: args.latency_scenes]]
+        # the fast and eager paths compared on a few training scenes too: a whole batch of the
+        # heaviest backbones' eager path took minutes and 12 GB, and equality does not need it
+        check_batches[pose] = test_batches[pose][:8] + [make_batch(config, train_scenes[:EAGER_CHECK_SCENES])]
     trainable = all(o for _, _, o in models.values())
     step_flops = {}
     # autobots' pose overhead is a target: its medians need every step asked for, however slow
@@ -336,7 +342,7 @@ def bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_
             "train_gflop_per_scene": train_flops / 1e9, "infer_gflop_per_scene": infer_flops / 1e9,
             "train_peak_fraction": (train_flops * scenes_s / 1e9 / peak) if trainable else None,
             "infer_peak_fraction": infer_flops / 1e9 / (lat.mean_ms / 1000) / peak,
-            "fast_vs_eager": fast_equals_eager(model, test_batches[pose][:8] + train_batches[pose][:1]),
+            "fast_vs_eager": fast_equals_eager(model, check_batches[pose]),
         }
         for device in devices[1:]:
             from socialpose_core.latency import measure_latency
@@ -967,6 +973,16 @@ def main():
     print(f"wrote {args.out} in {(time.perf_counter() - started) / 60:.1f} min" + (f"; cut: {', '.join(cut)}" if cut else ""))
 
 
+# an every-backbone row's length when it was never measured (the heaviest, trajectory_transformer, took
+# about 3 min on a 2-core AMD EPYC); a measured row is expected to take as long as it last did
+ROW_SECONDS = 60.0
+
+
+def expected_seconds(rows: Rows, key: str, default: float = ROW_SECONDS) -> float:
+    """How long the row ``key`` should take: its last measurement (current or stale), else ``default``."""
+    return float(rows.rows.get(key, {}).get("seconds", default))
+
+
 def every_backbone_table(rows: Rows, args, budget: Budget, peak: float, command: str, todo) -> list[str]:
     """The every-backbone rows (synthetic scenes, with and without pose) and the memory rows, while the
     time box lasts; returns the keys cut."""
@@ -993,7 +1009,7 @@ def every_backbone_table(rows: Rows, args, budget: Budget, peak: float, command:
     devices = available_devices()
     cut = []
     for key, name, label, backbone_config, batch_size in keyed:
-        if budget.left() < 60:  # the heaviest rows take about a minute
+        if budget.left() < expected_seconds(rows, key):
             cut.append(key)
             continue
         t0, load = time.perf_counter(), os.getloadavg()[0]
@@ -1003,7 +1019,7 @@ def every_backbone_table(rows: Rows, args, budget: Budget, peak: float, command:
         print(f"{key}: {time.perf_counter() - t0:.0f} s",
               {p: (r[p]["train_scenes_s"], r[p]["latency_ms"]) for p in ("none", "3d")}, flush=True)
     for key, epochs, recompute in memory:
-        if budget.left() < 40 * epochs:
+        if budget.left() < expected_seconds(rows, key, 40.0 * epochs):
             cut.append(key)
             continue
         t0, load = time.perf_counter(), os.getloadavg()[0]

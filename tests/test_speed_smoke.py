@@ -51,3 +51,22 @@ def test_a_spent_time_box_cuts_rows_and_the_report_names_them(tmp_path):
     assert rows["run | last"]["cut"] == ["side by side | vanilla_lstm | 1 thread"]
     assert "side by side | vanilla_lstm | 1 thread" not in rows
     assert "cut to stay within it" in out.read_text()
+
+
+def test_a_row_that_took_longer_than_the_time_left_is_cut_before_it_starts(tmp_path):
+    out = tmp_path / "speed.md"
+    stale = {"reason": "test", "measured_at": "0" * 40}
+    out.with_suffix(".json").write_text(json.dumps({"constant_velocity | ours": {"seconds": 1e6, "stale": stale}}))
+    args = ["--models", "", "--backbones", "constant_velocity", "--no-rss", "--steps", "1", "--passes", "1",
+            "--latency-scenes", "1", "--minutes", "2", "--out", str(out)]
+    run = subprocess.run([sys.executable, str(SPEED), *args], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = json.loads(out.with_suffix(".json").read_text())
+    assert rows["run | last"]["cut"] == ["constant_velocity | ours"]
+    assert "stale" in rows["constant_velocity | ours"]  # not measured
+    # measured once it is expected to fit (here: never measured before, a minute)
+    out.with_suffix(".json").unlink()
+    run = subprocess.run([sys.executable, str(SPEED), *args], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    rows = json.loads(out.with_suffix(".json").read_text())
+    assert rows["run | last"]["cut"] == [] and rows["constant_velocity | ours"]["seconds"] < 60
