@@ -785,12 +785,10 @@ def memory_lines(memory: dict) -> list[str]:
     """The synthetic-scene memory rows (autobots + 3D pose through engine.trainer.train)."""
     if not {1, 3, "recompute"} <= memory.keys():
         return []
-    from socialpose_core.engine.trainer import MMAP_THRESHOLD
-
     return ["", "### Memory: autobots + 3D pose training at batch 64 (engine.trainer.train, own process)", "",
             f"- peak RSS, 1 epoch: {memory[1]:.0f} MiB; 3 epochs: {memory[3]:.0f} MiB "
-            f"({100 * (memory[3] / memory[1] - 1):+.1f} %; the reference trains in 6.5 GB); the trainer fixes glibc's "
-            f"mmap threshold at {MMAP_THRESHOLD >> 20} MiB (`engine.trainer.release_freed_memory`)",
+            f"({100 * (memory[3] / memory[1] - 1):+.1f} %; the reference trains in 6.5 GB), glibc's malloc as it is "
+            f"(`MALLOC_MMAP_THRESHOLD_=1048576` trades time for less: docs/backbones_attention.md)",
             f"- the same 1-epoch run with `checkpoint_decoder` true (decoder layers recomputed in the backward "
             f"pass; its time per step: docs/backbones_attention.md): {memory['recompute']:.0f} MiB"]
 

@@ -1,5 +1,3 @@
-import json
-import os
 import warnings
 
 import attrs
@@ -93,14 +91,3 @@ def test_pose_on_data_without_that_pose_kind_is_a_clear_error(tmp_path, scenes):
     no_pose = [attrs.evolve(s, pose2d=None, joint_valid2d=None) for s in scenes["train"]]
     with pytest.raises(ConfigError, match="--pose 2d: the data 'contract' has 3d pose"):
         train(config(pose="2d"), {**scenes, "train": no_pose}, tmp_path)
-
-
-def test_training_fixes_the_malloc_threshold_unless_the_user_set_one(monkeypatch):
-    from socialpose_core.engine.trainer import MMAP_THRESHOLD, release_freed_memory
-
-    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
-    release_freed_memory()
-    assert os.environ["MALLOC_MMAP_THRESHOLD_"] == str(MMAP_THRESHOLD)
-    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "131072")
-    release_freed_memory()
-    assert os.environ["MALLOC_MMAP_THRESHOLD_"] == "131072"

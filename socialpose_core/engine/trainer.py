@@ -249,35 +249,12 @@ def _generator(*seeds: int) -> torch.Generator:
     return torch.Generator().manual_seed(hash(seeds) & 0x7FFFFFFF)
 
 
-# Freed blocks above this size go back to the system at once. glibc's own threshold grows with
-# the blocks freed, up to 32 MiB, so a training step's activations end up in a heap that
-# fragments: AutoBots at batch 64 peaked at twice the memory. At 4 MiB its peak still grew 7.5 %
-# from one epoch to three, at 1 MiB 1 %; step times at 1 and 4 MiB were level (interleaved).
-MMAP_THRESHOLD = 1 << 20
-
-
 def make_optimizers(model, config: TrainConfig) -> tuple[list, list]:
     """The backbone's optimisers (Adam by default) and a StepLR scheduler for each."""
     params = [p for p in model.parameters() if p.requires_grad]
     optimizers = (model.backbone.configure_optimizers(model, config.lr, config.weight_decay) or
                   [torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)]) if params else []
     return optimizers, [torch.optim.lr_scheduler.StepLR(o, config.lr_step, config.lr_gamma) for o in optimizers]
-
-
-def release_freed_memory():
-    """Fix glibc's mmap threshold (once per process; MALLOC_MMAP_THRESHOLD_ set by the user wins)."""
-    import os
-    import sys
-
-    if "MALLOC_MMAP_THRESHOLD_" in os.environ or not sys.platform.startswith("linux"):
-        return
-    os.environ["MALLOC_MMAP_THRESHOLD_"] = str(MMAP_THRESHOLD)  # child processes (--nproc) read it at start
-    try:
-        import ctypes
-
-        ctypes.CDLL(None).mallopt(-3, MMAP_THRESHOLD)  # -3: M_MMAP_THRESHOLD
-    except (OSError, AttributeError):  # not glibc
-        pass
 
 
 def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = False, progress=None,
@@ -292,7 +269,6 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
 
     dist = distributed.current()
     runtime = devices.current()
-    release_freed_memory()
     main = dist is None or dist.is_main
     out_dir = Path(out_dir)
     ckdir = out_dir / "checkpoints"
