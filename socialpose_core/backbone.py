@@ -58,6 +58,9 @@ class TrainDefaults:
     epochs: int = 50
     weight_decay: float = 0.0
     grad_clip: Optional[float] = 1.0
+    # optimiser steps over which the learning rate rises linearly to ``lr`` (0: none); the epoch
+    # decay applies on top of it
+    warmup_steps: int = 0
     # the batch on a CUDA device (``--device cuda``) where it differs from ``batch_size``; None: the
     # recipe's batch_size there too. ``--batch-size`` overrides both; budgets count optimiser steps.
     gpu_batch_size: Optional[int] = None

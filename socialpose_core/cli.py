@@ -136,7 +136,7 @@ def _check_pose(pose):
 def _print_table(console, result):
     from rich.table import Table
 
-    from socialpose_core.engine.run import dataset_table, table_rows
+    from socialpose_core.engine.report import dataset_table, table_rows
 
     header, rows = table_rows(result)
     table = Table(title=f"{next(iter(result.models.values())).config.backbone} on {result.dataset} ({result.protocol})")

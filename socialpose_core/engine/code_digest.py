@@ -3,7 +3,9 @@
 A cache keyed by the config alone would hand back a model trained by older code. The digest
 covers the source files of the engine, the batch and feature contracts, the pose encoder, the
 losses and metrics, the skeletons, the training-time pose corruption, the plugin packages that
-build models (the ``build_model`` hook: the adapters) and the package of the backbone itself.
+build models (the ``build_model`` hook: the adapters) and the package of the backbone itself;
+not the engine modules that only write down what a run did (``NOT_TRAINING``), so that a new line
+in a report does not make every trained model and shipped weight stale.
 """
 
 from __future__ import annotations
@@ -20,6 +22,10 @@ TRAINING_MODULES = (
     "socialpose_core.backbone", "socialpose_core.pose_encoder", "socialpose_core.losses", "socialpose_core.metrics",
     "socialpose_core.skeletons", "socialpose_core.pose_corruption",
 )
+
+
+# engine modules that decide nothing a run trains: its report and tables, its logs, this digest
+NOT_TRAINING = ("socialpose_core.engine.report", "socialpose_core.engine.logs", "socialpose_core.engine.code_digest")
 
 
 def _package_of(module_name: str) -> str:
@@ -39,7 +45,13 @@ def _sources(module_name: str) -> list[tuple[str, Path]]:
     file = Path(file)
     if not hasattr(module, "__path__"):
         return [(module_name, file)]
-    return [(f"{module_name}/{p.relative_to(file.parent).as_posix()}", p) for p in sorted(file.parent.rglob("*.py"))]
+    return [(f"{module_name}/{p.relative_to(file.parent).as_posix()}", p) for p in sorted(file.parent.rglob("*.py"))
+            if _module_name(module_name, p.relative_to(file.parent)) not in NOT_TRAINING]
+
+
+def _module_name(package: str, relative: Path) -> str:
+    parts = relative.with_suffix("").parts
+    return ".".join((package, *parts[:-1])) if parts[-1] == "__init__" else ".".join((package, *parts))
 
 
 def training_modules(backbone: str) -> list[str]:

@@ -50,6 +50,7 @@ class TrainConfig:
     eval_batch_size: int = 64
     weight_decay: float = 0.0
     grad_clip: Optional[float] = 1.0
+    warmup_steps: int = 0  # optimiser steps of linear learning-rate warm-up (engine/trainer.py)
     normalise_heading: bool = True  # rotate each scene so the primary's last heading is +x
     augment_rotation: bool = False  # random rotation of whole scenes during training
     checkpoint_every: int = 200  # optimiser steps between rolling checkpoints (also each epoch end)
@@ -192,6 +193,7 @@ _FIELDS = {
     "eval_batch_size": _integer(1),
     "weight_decay": _number(0),
     "grad_clip": _number(0, optional=True),
+    "warmup_steps": _integer(0),
     "normalise_heading": _boolean,
     "augment_rotation": _boolean,
     "checkpoint_every": _integer(1),
@@ -307,7 +309,7 @@ def resolve_config(backbone_cls, pose: str = "none", budget: str = "small", gpu:
     values = dict(
         backbone=backbone_cls.name, pose=pose, budget=budget,
         epochs=d.epochs, lr=d.lr, lr_step=d.lr_step, lr_gamma=d.lr_gamma, batch_size=batch_size,
-        weight_decay=d.weight_decay, grad_clip=d.grad_clip,
+        weight_decay=d.weight_decay, grad_clip=d.grad_clip, warmup_steps=d.warmup_steps,
         max_steps=b.max_steps, max_train=b.max_train, max_val=b.max_val, max_test=b.max_test,
         patience=b.patience, max_seconds=b.max_seconds,
     )

@@ -16,6 +16,7 @@ ranks' mean) every ``sync_every`` steps and before each checkpoint, not after ev
 
 from __future__ import annotations
 
+import contextlib
 import math
 from pathlib import Path
 from typing import Optional
@@ -257,6 +258,31 @@ def make_optimizers(model, config: TrainConfig) -> tuple[list, list]:
     return optimizers, [torch.optim.lr_scheduler.StepLR(o, config.lr_step, config.lr_gamma) for o in optimizers]
 
 
+def warmup_factor(step: int, warmup_steps: int) -> float:
+    """The learning rate's share at optimiser step ``step`` (0-based): rising linearly over the
+    first ``warmup_steps`` steps, then 1."""
+    return min(1.0, (step + 1) / warmup_steps) if warmup_steps else 1.0
+
+
+@contextlib.contextmanager
+def warmed_up(optimizers, factor: float):
+    """Every parameter group's learning rate times ``factor`` for one optimiser step, then back: the
+    per-epoch scheduler keeps reading and writing the undamped rate."""
+    if factor >= 1.0:
+        yield
+        return
+    rates = [[g["lr"] for g in o.param_groups] for o in optimizers]
+    for o in optimizers:
+        for g in o.param_groups:
+            g["lr"] *= factor
+    try:
+        yield
+    finally:
+        for o, lrs in zip(optimizers, rates):
+            for g, lr in zip(o.param_groups, lrs):
+                g["lr"] = lr
+
+
 def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = False, progress=None,
           clock=None) -> TrainResult:
     """Train one model on ``scenes`` (train/val splits) and keep its checkpoints in ``out_dir``.
@@ -392,8 +418,9 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
             if sync is not None:
                 sync.weight = 0.0 if empty else distributed.loss_weight(batch, None, backbone if own_step else None)
             logs = None
+            warmup = warmup_factor(state["step"], config.warmup_steps)
             if own_step:
-                with runtime.autocast():
+                with runtime.autocast(), warmed_up(optimizers, warmup):
                     logs = backbone.training_step(model, batch, optimizers, state["step"])
                 if logs is not None and sync is not None:
                     logs = _average_logs(logs, sync.weight, dist)
@@ -412,11 +439,12 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
                         scaler.unscale_(o)
                 if config.grad_clip:
                     torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
-                for o in optimizers:
-                    if scaler is not None:
-                        scaler.step(o)
-                    else:
-                        o.step()
+                with warmed_up(optimizers, warmup):
+                    for o in optimizers:
+                        if scaler is not None:
+                            scaler.step(o)
+                        else:
+                            o.step()
                 if scaler is not None:
                     scaler.update()
                 finite = torch.isfinite(loss.detach())
@@ -434,7 +462,8 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
                              and state["batch"] < per_epoch)
             if state["step"] % runtime.sync_every == 0 or state["step"] >= total or checkpointing or validating:
                 logs = read_losses()
-                log.step(state["step"], state["epoch"], logs, optimizers[0].param_groups[0]["lr"] if optimizers else None)
+                log.step(state["step"], state["epoch"], logs,
+                         optimizers[0].param_groups[0]["lr"] * warmup if optimizers else None)
                 if progress and main:
                     progress(state["step"], total, logs)
             if validating:
