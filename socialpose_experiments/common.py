@@ -141,6 +141,17 @@ class Context:
 
         return option_number(self.options, key, default, kind, flag="--opt", error=ConfigError, **bounds)
 
+    def option_numbers(self, key: str, default: tuple, kind=float, **bounds) -> list:
+        """``--opt key=a,b,...`` as numbers, each checked as ``option``'s (the error names the item)."""
+        if key not in self.options:
+            return list(default)
+        from socialpose_core.datasets import option_number
+
+        items = [x.strip() for x in self.options[key].split(",")]
+        if not all(items):
+            raise ConfigError(f"--opt {key}={self.options[key]}: expected comma-separated numbers")
+        return [option_number({key: x}, key, None, kind, flag="--opt", error=ConfigError, **bounds) for x in items]
+
     # -- data -------------------------------------------------------------------------------------
 
     @property

@@ -15,7 +15,7 @@ def run_noise(ctx):
     pose = ctx.pose_kind("3d")
     train_std = ctx.option("train_std", TRAIN_NOISE["std"], float, low=0)
     fraction = ctx.option("fraction", TRAIN_NOISE["fraction"], float, low=0, high=1)
-    test_stds = [float(s) for s in ctx.option("test_stds", ",".join(map(str, TEST_NOISE))).split(",")]
+    test_stds = ctx.option_numbers("test_stds", TEST_NOISE, float, low=0)
     spec = {"kind": "gaussian", "std": train_std, "fraction": fraction}
     base = ctx.train(ctx.config("none"), "baseline")
     clean = ctx.train(ctx.config(pose), "clean")

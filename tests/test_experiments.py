@@ -326,3 +326,15 @@ def test_pixel_space_and_jrdb_on_the_real_formats(tmp_path, monkeypatch):
     info = run_experiment("jrdb", data=f"jrdb:{tmp_path / 'jrdb'}", budget="smoke", out=tmp_path / "out",
                           backbone=FAST, say=lambda _: None)
     assert info["stand_in"] is None and info["dataset"] == "jrdb"
+
+
+@pytest.mark.parametrize("value, item", [("0.2,abc", "abc"), ("0.2,-1", "-1"), ("0.2,,0.5", None)])
+def test_a_bad_number_list_option_is_one_line_naming_it_before_any_training(tmp_path, value, item):
+    from socialpose_core.engine.config import ConfigError
+    from socialpose_experiments import run_experiment
+
+    with pytest.raises(ConfigError) as err:
+        run_experiment("noise", data_options=SMALL, budget="smoke", out=tmp_path, backbone=FAST, say=lambda _: None,
+                       options={"test_stds": value})
+    assert f"--opt test_stds={item if item else value}" in str(err.value) and "\n" not in str(err.value)
+    assert not list(tmp_path.rglob("*.safetensors"))
