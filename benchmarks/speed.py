@@ -781,14 +781,25 @@ def side_tables(rows: dict) -> list[str]:
     return lines
 
 
-def memory_lines(memory: dict) -> list[str]:
+# how glibc's malloc ran in a memory row measured before the rows recorded it: the trainer fixed
+# its mmap threshold at 1 MiB until 2026-12-17
+MALLOC_BEFORE = "mmap threshold 1 MiB (the trainer fixed it then)"
+
+
+def malloc_setting() -> str:
+    value = os.environ.get("MALLOC_MMAP_THRESHOLD_")
+    return f"MALLOC_MMAP_THRESHOLD_={value}" if value else "glibc's default"
+
+
+def memory_lines(memory: dict, malloc: set) -> list[str]:
     """The synthetic-scene memory rows (autobots + 3D pose through engine.trainer.train)."""
     if not {1, 3, "recompute"} <= memory.keys():
         return []
     return ["", "### Memory: autobots + 3D pose training at batch 64 (engine.trainer.train, own process)", "",
             f"- peak RSS, 1 epoch: {memory[1]:.0f} MiB; 3 epochs: {memory[3]:.0f} MiB "
-            f"({100 * (memory[3] / memory[1] - 1):+.1f} %; the reference trains in 6.5 GB), glibc's malloc as it is "
-            f"(`MALLOC_MMAP_THRESHOLD_=1048576` trades time for less: docs/backbones_attention.md)",
+            f"({100 * (memory[3] / memory[1] - 1):+.1f} %; the reference trains in 6.5 GB); malloc: "
+            f"{', '.join(sorted(malloc))} (`MALLOC_MMAP_THRESHOLD_=1048576` trades time for memory: "
+            "docs/backbones_attention.md)",
             f"- the same 1-epoch run with `checkpoint_decoder` true (decoder layers recomputed in the backward "
             f"pass; its time per step: docs/backbones_attention.md): {memory['recompute']:.0f} MiB"]
 
@@ -798,11 +809,12 @@ def tables(rows: dict) -> list[str]:
     results = {k: r for k, r in rows.items() if "backbone" in r}
     memory = {r["epochs"] if not r.get("recompute") else "recompute": r["peak_rss_mib"]
               for r in rows.values() if "epochs" in r}
+    malloc = {r.get("malloc", MALLOC_BEFORE) for r in rows.values() if "epochs" in r}
     devices = sorted({k[: -len("_latency_ms")] for r in results.values() for p in ("none", "3d") for k in r[p]
                       if k.endswith("_latency_ms") and k != "latency_ms"})
     lines = side_tables(rows)
     if not results:
-        return lines + memory_lines(memory)
+        return lines + memory_lines(memory, malloc)
     lines += ["### Every backbone", "",
              "| backbone | configuration | pose | batch | train scenes/s | batch-1 latency ms | train GFLOP/scene | "
              "train % of peak | inference GFLOP/scene | inference % of peak | fast − eager |"
@@ -825,7 +837,7 @@ def tables(rows: dict) -> list[str]:
         t = rs.get("train_overhead")
         lines.append(f"| {rs['backbone']} | {rs['configuration']} | {'—' if t is None else f'{100 * t:+.1f} %'} | "
                      f"{100 * rs['latency_overhead']:+.1f} % |")
-    lines += memory_lines(memory)
+    lines += memory_lines(memory, malloc)
     lines += ["", "### Notes", "",
               "- *fast − eager*: the largest difference of the predictions (predicted agents' positions, "
               "scales, mode logits) between the fast paths and the plain eager path (`FAST = False` in "
@@ -958,7 +970,8 @@ def main():
     if memory:
         if budget.left() > 30:
             t0 = time.perf_counter()
-            rows.add(MEMORY_KEY, {**memory_row(args), "command": command, "seconds": time.perf_counter() - t0,
+            rows.add(MEMORY_KEY, {**memory_row(args), "command": command, "malloc": malloc_setting(),
+                                  "seconds": time.perf_counter() - t0,
                                   "target_mib": MEMORY_TARGET_MIB, "threads": MEMORY_THREADS})
         else:
             cut.append(MEMORY_KEY)
@@ -1022,7 +1035,7 @@ def every_backbone_table(rows: Rows, args, budget: Budget, peak: float, command:
             continue
         t0, load = time.perf_counter(), os.getloadavg()[0]
         rows.add(key, {**run, "peak_rss_mib": peak_rss(epochs, args.threads, recompute), "epochs": epochs,
-                       "recompute": recompute, "seconds": time.perf_counter() - t0,
+                       "recompute": recompute, "malloc": malloc_setting(), "seconds": time.perf_counter() - t0,
                        "load": [load, os.getloadavg()[0]]})
     return cut
 

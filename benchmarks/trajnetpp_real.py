@@ -34,11 +34,11 @@ METRICS = ("ade", "fde", "min_ade", "min_fde", "col_ii")
 BLOCK_SCENES = 100  # bootstrap blocks: 100 consecutive scene numbers of a recording (nearly time-ordered)
 DEFAULT_BUDGET = "converge"
 DEFAULT_SEEDS = "0,1,2"
-# The official Trajnet++ evaluator (trajnetplusplustools) needs our predictions in its ndjson format,
-# which `socialpose predict --format trajnetpp` (engineer `evaluator`) will write. Until then its
-# column reads NOT_MEASURED; once it lands, `official(row)` runs it on the row's checkpoint and the
-# rows gain an "official" dict ({"ade", "fde", "col_i", "col_ii"}) shown in that column.
-NOT_MEASURED = "not measured (awaits `predict --format trajnetpp`)"
+# The official evaluator's figures: the row's model predicts the test recordings into the files
+# Trajnet++'s evaluator reads (socialpose_core/datasets/trajnetpp_writer.py, as `socialpose predict
+# --format trajnetpp`), scored by trajnetplusplustools as the evaluator scores them
+# (trajnetpp_official.py). Without trajnetplusplustools the column says so.
+NOT_MEASURED = "not measured (trajnetplusplustools is not installed)"
 
 
 def report_path(budget: str) -> Path:
@@ -68,8 +68,30 @@ def measure(backbone, budget, seed, root, row_minutes):
 
 
 def official(row: dict):
-    """The official evaluator's figures for a row's model; None until the Trajnet++ writer lands."""
-    return None
+    """The official evaluator's figures for a row's model ({"scenes", "ade", "fde", "col_i", "col_ii"},
+    as trajnetpp_official.score_folder gives them), or None without trajnetplusplustools."""
+    import trajnetpp_official
+
+    try:
+        trajnetpp_official.tools()
+    except ImportError:
+        return None
+    from socialpose_core.datasets import parse_data_spec
+    from socialpose_core.datasets.trajnetpp_writer import write_evaluator_files
+    from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
+    from socialpose_core.engine.evaluate import predict_batches
+    from socialpose_core.engine.run import load_data
+    from socialpose_core.engine.trainer import split_scenes
+
+    run = Path(row["run"])
+    config, model = Checkpoint(resolve_checkpoint_path(run / "baseline")).build_model()
+    scenes = split_scenes(config, load_data(config.data, config.data_options))["test"]
+    split = Path(parse_data_spec(config.data)[1])
+    out = run / "official" / "predictions"
+    summary = write_evaluator_files(predict_batches(model, config, scenes), out, reference=split, split="test")
+    if summary["partial"] or summary["skipped"]:
+        raise RuntimeError(f"{run}: the test recordings were not predicted whole: {summary}")
+    return trajnetpp_official.score_folder(split / "test", out, config.obs_len, config.pred_len)
 
 
 def collect(rows: dict) -> dict:
@@ -100,14 +122,27 @@ def table(rows: dict) -> list[str]:
         common = sorted(set(seeds) & set(cv))
         against = "–" if backbone == "constant_velocity" or not common else stats.gain_text(stats.bootstrap_gain(
             [cv[s]["groups"]["ade"] for s in common], [seeds[s]["groups"]["ade"] for s in common]))
-        off = first.get("official")
         col_text = "–" if col["mean"] is None else f"{100 * col['mean']:.1f}"
-        off_text = NOT_MEASURED if off is None else f"{off['ade']:.2f} / {off['fde']:.2f}"
+        off_text = official_text([r["official"] for r in seeds.values() if r.get("official")])
         lines.append(f"| {backbone} | {modes} | {len(seeds)} | {first.get('test_scenes', '–')} "
                      f"({len(first['groups']['ade'])}) | {stats.mean_text(stats.bootstrap_mean(per_seed(seeds, 'ade')))} | "
                      f"{stats.mean_text(stats.bootstrap_mean(per_seed(seeds, 'fde')))} | {best} | "
                      f"{col_text} | {against} | {off_text} |")
     return lines
+
+
+def official_text(figures: list[dict]) -> str:
+    """The evaluator's ADE / FDE and Col-I / Col-II %, means over the seeds that have them."""
+    if not figures:
+        return NOT_MEASURED
+
+    def mean(key):
+        values = [f[key] for f in figures]
+        return None if None in values else sum(values) / len(values)
+
+    col_i = mean("col_i")
+    return (f"{mean('ade'):.2f} / {mean('fde'):.2f}, Col-I {'–' if col_i is None else f'{100 * col_i:.1f}'} %, "
+            f"Col-II {100 * mean('col_ii'):.1f} % ({len(figures)} seeds)")
 
 
 def stops(rows: dict) -> list[str]:
@@ -132,7 +167,11 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "figure the mean over the seeds with its 95 % bootstrap interval (1000 resamples of blocks of "
         f"{BLOCK_SCENES} consecutive scenes of each test recording, and of the seeds; benchmarks/stats.py). "
         "Against constant velocity: the relative ADE change, paired by seed and block (negative: better than "
-        "constant velocity), 'yes' where its whole interval is below 0, 'worse' where it is above, else 'no'.", "",
+        "constant velocity), 'yes' where its whole interval is below 0, 'worse' where it is above, else 'no'. "
+        "Official evaluator: the model's predictions of the test recordings written as Trajnet++'s evaluator reads "
+        "them (`socialpose predict --format trajnetpp`'s writer) and scored with trajnetplusplustools as it scores "
+        "them (benchmarks/trajnetpp_official.py): ADE / FDE of the most likely mode, Col-I and Col-II, means over "
+        "the seeds.", "",
     ]
     todo = [f"{b}/seed{s}" for s in seeds for b in BACKBONES]
     missing = [k for k in todo if k not in rows.rows]

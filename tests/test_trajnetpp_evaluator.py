@@ -1,8 +1,8 @@
 """Our Trajnet++ prediction files and metrics against Trajnet++'s own tools (trajnetplusplustools).
 
 The official evaluator (trajnetplusplusbaselines evaluator/trajnet_evaluator.py) is not on the
-package index; ``_official`` scores a file pair as it does, with trajnetplusplustools' Reader,
-average_l2, final_l2, collision and topk.
+package index; benchmarks/trajnetpp_official.py scores a file pair as it does, with
+trajnetplusplustools' Reader, average_l2, final_l2, collision and topk.
 """
 
 import importlib.util
@@ -10,6 +10,7 @@ import json
 import math
 import os
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,10 @@ from socialpose_core import metrics
 from socialpose_core.batch import collate
 from socialpose_core.datasets import DataError, trajnetpp, trajnetpp_writer
 from socialpose_core.features import Prediction
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import trajnetpp_official  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 OBS, PRED = 9, 12
@@ -37,34 +42,8 @@ def _tools():
 
 def _official(gt_path, pred_path, obs=OBS, pred=PRED) -> dict:
     """Sums over the scenes of one file as trajnet_evaluator.py's ``aggregate`` makes them."""
-    tools = _tools()
-    reader_gt = tools.Reader(str(gt_path), scene_type="paths")
-    ids = list(reader_gt.scenes_by_id)
-    scenes_gt = [s for _, s in reader_gt.scenes()]
-    scenes_pred = [s for _, s in tools.Reader(str(pred_path), scene_type="paths").scenes()]
-    modes = max(t.prediction_number for t in scenes_pred[0][0]) + 1
-    out = {"n": 0, "ade": 0.0, "fde": 0.0, "col_ii": 0, "col_i": 0, "topk_ade": 0.0, "topk_fde": 0.0, "col_i_ok": True}
-    for sid, gt, pr in zip(ids, scenes_gt, scenes_pred):
-        primary_all = [t for t in pr[0] if t.scene_id == sid]
-        neigh_all = [[t for t in p if t.scene_id == sid] for p in pr[1:]]
-        neigh_all = [p for p in neigh_all if p]
-        primary = [t for t in primary_all if t.prediction_number == 0]
-        neigh = [[t for t in p if t.prediction_number == 0] for p in neigh_all]
-        assert [t.frame for t in gt[0]][-pred:] == [t.frame for t in primary], "frame numbers are not consistent"
-        out["n"] += 1
-        out["ade"] += tools.metrics.average_l2(gt[0], primary, n_predictions=pred)
-        out["fde"] += tools.metrics.final_l2(gt[0], primary)
-        first_predicted = gt[0][obs].frame
-        gt = [p for p in gt if p[0].frame < first_predicted]
-        out["col_ii"] += any(tools.metrics.collision(primary, p, n_predictions=pred) for p in gt[1:])
-        if len(gt) - 1 != len(neigh):
-            out["col_i_ok"] = False  # the evaluator reports Col-I as -1
-        out["col_i"] += any(tools.metrics.collision(primary, p, n_predictions=pred) for p in neigh)
-        if modes >= 3:
-            a, f = tools.metrics.topk(primary_all, gt[0], n_predictions=pred)
-            out["topk_ade"] += a
-            out["topk_fde"] += f
-    return out
+    _tools()
+    return trajnetpp_official.score_file(gt_path, pred_path, obs, pred)
 
 
 def _gt_rows(scene_ids, rng, start=0):
@@ -349,3 +328,23 @@ def test_categorisation_agrees_with_trajnetplusplustools():
                 both_interacting += 1
                 same_sub += sorted(m[1]) == o[1]
     assert total == 77 and same / total >= 0.95 and same_sub / both_interacting >= 0.95
+
+
+def test_the_trajnetpp_table_scores_a_row_with_the_official_tools_as_ours(tmp_path):
+    """benchmarks/trajnetpp_real.py's official column: the row's model predicts the whole test
+    recordings into evaluator files, scored as the evaluator scores them, equal to our metrics."""
+    _tools()
+    import trajnetpp_real
+    from rows import measure_model
+
+    rng = np.random.default_rng(4)
+    _write(tmp_path / "split" / "train" / "a.ndjson", _gt_rows(range(40), rng))
+    _write(tmp_path / "split" / "test" / "b.ndjson", _gt_rows(range(9), rng, start=50))
+    row = measure_model("vanilla_lstm", "none", f"trajnetpp:{tmp_path / 'split'}", {"val_fraction": "0.2"}, "smoke",
+                        0, tmp_path / "runs", name="lstm", metrics=("ade", "fde", "col_ii"))
+    official = trajnetpp_real.official(row)
+    assert official["scenes"] == row["test_scenes"] == 9
+    assert official["ade"] == pytest.approx(row["ade"], abs=1e-5) and official["ade"] > 0.01
+    assert official["fde"] == pytest.approx(row["fde"], abs=1e-5)
+    assert official["col_ii"] == pytest.approx(row["col_ii"], abs=1e-9)
+    assert trajnetpp_real.official_text([official]).startswith(f"{official['ade']:.2f} / {official['fde']:.2f}")
