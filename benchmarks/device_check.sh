@@ -174,6 +174,22 @@ def write(line):
         f.write(line + "\n")
 
 
+def train_step(model, batch, optimizers, params, config, step):
+    """The trainer's optimiser step: the backbone's own training_step, else forward, float32 loss,
+    backward, clipping, Adam."""
+    backbone = model.backbone
+    if backbone.training_step(model, batch, optimizers, step) is not None:
+        return
+    loss = backbone.loss(devices.as_float32(model(batch)), batch).float()
+    for o in optimizers:
+        o.zero_grad(set_to_none=True)
+    loss.backward()
+    if config.grad_clip:
+        torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+    for o in optimizers:
+        o.step()
+
+
 write(f"Synthetic crowd scenes (built in, 9 + 12 steps, 3D pose h36m_17); budget `{'smoke' if dry else 'small'}` "
       f"widths; float32; train: median over {steps} timed steps (after 2 untimed) of the whole step, synchronised "
       f"after each; latency: {passes} passes over {latency_scenes} test scenes at batch 1, mean ± std of the pass "
@@ -198,7 +214,6 @@ with devices.use(runtime):
                 batches = [runtime.batch(b) for b in batches]
                 optimizers, _ = make_optimizers(model, config)
                 params = [p for p in model.parameters() if p.requires_grad]
-                backbone = model.backbone
                 times = []
                 for step in range(steps + 2):
                     batch = batches[step % len(batches)]
@@ -206,17 +221,7 @@ with devices.use(runtime):
                     sync()
                     start = time.perf_counter()
                     if params:
-                        logs = backbone.training_step(model, batch, optimizers, step)
-                        if logs is None:
-                            prediction = devices.as_float32(model(batch))
-                            loss = backbone.loss(prediction, batch).float()
-                            for o in optimizers:
-                                o.zero_grad(set_to_none=True)
-                            loss.backward()
-                            if config.grad_clip:
-                                torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
-                            for o in optimizers:
-                                o.step()
+                        train_step(model, batch, optimizers, params, config, step)
                     else:
                         with torch.no_grad():
                             model(batch)
@@ -265,13 +270,7 @@ for name in names:
             for step in range(steps // 2 + 2):
                 sync()
                 start = time.perf_counter()
-                if model.backbone.training_step(model, batch, optimizers, step) is None:
-                    loss = model.backbone.loss(devices.as_float32(model(batch)), batch).float()
-                    for o in optimizers:
-                        o.zero_grad(set_to_none=True)
-                    loss.backward()
-                    for o in optimizers:
-                        o.step()
+                train_step(model, batch, optimizers, params, config, step)
                 sync()
                 if step >= 2:
                     times.append(time.perf_counter() - start)
