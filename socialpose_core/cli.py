@@ -59,6 +59,8 @@ def _progress_factory(console):
     progress = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                         TextColumn("{task.fields[loss]}"), TimeRemainingColumn(), console=console, transient=True)
 
+    running = set()  # the labels whose bar is not full (two models may train at once)
+
     def for_model(label):
         task = {}
 
@@ -66,10 +68,13 @@ def _progress_factory(console):
             if not task:
                 progress.start()
                 task["id"] = progress.add_task(label, total=total, loss="")
+                running.add(label)
             loss = next(iter(logs.values()), None)
             progress.update(task["id"], completed=step, loss=f"loss {loss:.4f}" if loss is not None else "")
             if step >= total:
-                progress.stop()
+                running.discard(label)
+                if not running:
+                    progress.stop()
 
         return update
 
@@ -196,6 +201,9 @@ TRAINING_OPTIONS = (
                                                   "counted across resumes (budget converge: 3 h)")),
     ("log", Optional[str], typer.Option(None, "--log", help="tensorboard: TensorBoard event files beside "
                                         "steps.csv (needs the tensorboard extra)")),
+    ("serial", bool, typer.Option(False, "--serial", help="train the trajectory-only and the pose model one after "
+                                  "the other (default on a CPU with two or more threads: side by side, in two "
+                                  "processes)")),
     ("nproc", int, typer.Option(1, "--nproc", help="data-parallel processes on this machine (torch.distributed); "
                                 "under torchrun leave it at 1")),
     ("device", str, DEVICE),
@@ -267,7 +275,8 @@ def _train_and_report(ctx, options: dict, **kwargs):
         result = compare(options["plugin"], pose=options["pose"], data=options["data"],
                          data_options=data_options(options["data_opt"]), budget=options["budget"],
                          name=options["name"], root=options["out"], resume=options["resume"], say=console.print,
-                         progress=_progress_factory(console), **kwargs, **overrides)
+                         progress=_progress_factory(console), parallel=False if options.get("serial") else None,
+                         **kwargs, **overrides)
         if main:
             _print_table(console, result)
 
@@ -280,7 +289,7 @@ def run(ctx, options):
 
 
 @app.command()
-@_with_options(TRAINING_OPTIONS, pose=typer.Option("none", "--pose", help="none, 2d or 3d"))
+@_with_options(TRAINING_OPTIONS, skip=("serial",), pose=typer.Option("none", "--pose", help="none, 2d or 3d"))
 def train(ctx, options):
     """Train one model (no trajectory-only comparison) and evaluate it on the test split.
 

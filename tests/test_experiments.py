@@ -96,10 +96,11 @@ def test_the_code_digest_leaves_out_what_only_writes_a_run_down():
     from socialpose_core.engine.code_digest import _sources
 
     engine = {name for name, _ in _sources("socialpose_core.engine")}
-    assert {"socialpose_core.engine/trainer.py", "socialpose_core.engine/run.py", "socialpose_core.engine/stopping.py",
+    assert {"socialpose_core.engine/trainer.py", "socialpose_core.engine/stopping.py",
             "socialpose_core.engine/evaluate.py", "socialpose_core.engine/config.py"} <= engine
     assert not engine & {"socialpose_core.engine/report.py", "socialpose_core.engine/logs.py",
-                         "socialpose_core.engine/code_digest.py"}
+                         "socialpose_core.engine/code_digest.py", "socialpose_core.engine/run.py",
+                         "socialpose_core.engine/side_training.py"}
 
 
 def test_warm_start_benchmark_runs_are_named_by_the_code(tmp_path):

@@ -24,8 +24,10 @@ TRAINING_MODULES = (
 )
 
 
-# engine modules that decide nothing a run trains: its report and tables, its logs, this digest
-NOT_TRAINING = ("socialpose_core.engine.report", "socialpose_core.engine.logs", "socialpose_core.engine.code_digest")
+# engine modules that decide nothing a run trains: its report and tables, its logs, this digest, and
+# the orchestration of `socialpose run` (what it decides about a model is in the model's config)
+NOT_TRAINING = ("socialpose_core.engine.report", "socialpose_core.engine.logs", "socialpose_core.engine.code_digest",
+                "socialpose_core.engine.run", "socialpose_core.engine.side_training")
 
 
 def _package_of(module_name: str) -> str:

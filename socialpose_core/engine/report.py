@@ -115,6 +115,8 @@ def write_outputs(result: RunResult, test_scenes: list):
         lines.append(f"- {l}: {m.steps} optimiser steps, stopped by {m.stopped_by}, {m.seconds:.1f} s "
                      f"({m.test_seconds:.1f} s of it testing), checkpoint `{m.best_path.relative_to(folder)}` "
                      f"(step {m.best_step}, val ADE {fmt(m.best_val)})")
+    if result.side_by_side:
+        lines.append("- the two models trained at the same time, in two processes (`--serial`: one after the other)")
     lines += ["", "![learning curves](curves.png)", "", "![test scenes](scenes.png)", ""]
     (folder / "report.md").write_text("\n".join(lines))
     try:

@@ -12,6 +12,7 @@ import attrs
 
 from socialpose_core.engine.config import ConfigError, TrainConfig, resolve_config
 from socialpose_core.engine.report import TABLE_METRICS, fmt, write_outputs
+from socialpose_core.engine.side_training import start_side_training, torch_threads
 from socialpose_core.engine.trainer import split_scenes, train
 
 
@@ -43,6 +44,7 @@ class RunResult:
     dataset: str = ""
     protocol: str = ""
     data_seconds: float = 0.0  # reading (or generating) the scenes, before any training
+    side_by_side: bool = False  # the two models trained at the same time, in two processes
 
     def gain(self) -> dict:
         """Relative change of each headline metric, pose model against baseline (negative = better)."""
@@ -129,6 +131,7 @@ def compare(
     baseline: bool = True,
     say: Callable[[str], None] = print,
     progress=None,
+    parallel: Optional[bool] = None,
     **overrides,
 ) -> RunResult:
     """Train ``backbone`` with ``pose`` (and, with ``baseline``, without), evaluate on the test split.
@@ -137,6 +140,9 @@ def compare(
     splits, validate on the union of their val splits and test on each test split (and the union).
 
     ``progress(label)`` returns a per-step callback ``(step, total, logs)`` or None.
+
+    ``parallel``: train the trajectory-only model in a second process beside the pose model on the
+    CPU (engine/side_training.py); None (default) does so when torch has two or more threads.
     """
     from socialpose_core.datasets import check_skeletons, join_data_specs, parse_data_spec, split_data_specs
     from socialpose_core.engine import distributed
@@ -185,19 +191,35 @@ def compare(
         raise ConfigError(f"{dataset.name}: {len(scenes['train'])} training and {len(scenes['test'])} test scenes; both must be non-empty")
     result = RunResult(folder=folder, models={}, note=note, dataset=dataset.name, protocol=dataset.protocol.describe(),
                        data_seconds=data_seconds)
-    for label, config in configs.items():
-        start = time.perf_counter()
-        trained = train(config, scenes, folder / label, resume=resume, progress=progress(label) if progress else None)
-        if not distributed.is_main():
-            continue
-        tested = time.perf_counter()
-        metrics = test_metrics(trained.model, trained.config, scenes)
-        seconds = time.perf_counter() - start
-        result.models[label] = ModelResult(label, trained.config, metrics, trained.steps, seconds, trained.best_path,
-                                           trained.model, stopped_by=trained.stopped_by, best_step=trained.best_step,
-                                           best_val=trained.best_val, test_seconds=time.perf_counter() - tested)
-        say(f"{label}: {trained.steps} steps in {seconds:.1f} s (stopped by {trained.stopped_by}), "
-            f"test ADE {fmt(metrics['overall'].get('ade'))} FDE {fmt(metrics['overall'].get('fde'))}")
-        write_outputs(result, scenes["test"])
+    side = start_side_training(parallel, dist, configs, folder, progress)  # None: one model after the other
+    result.side_by_side = side is not None
+    if side:
+        say(f"baseline: training in a second process beside the pose model, {side.threads} thread(s) each "
+            "(--serial: one after the other)")
+    try:
+        with torch_threads(side.threads if side else None):
+            for label in ("pose", "baseline") if side else configs:
+                beside = side is not None and label == "baseline"
+                if beside:
+                    side.wait()  # the train() below then only loads its finished run
+                start = time.perf_counter()
+                trained = train(configs[label], scenes, folder / label, resume=resume or beside,
+                                progress=progress(label) if progress and not beside else None)
+                if not distributed.is_main():
+                    continue
+                tested = time.perf_counter()
+                metrics = test_metrics(trained.model, trained.config, scenes)
+                seconds = (trained.seconds if beside else tested - start) + time.perf_counter() - tested
+                result.models[label] = ModelResult(label, trained.config, metrics, trained.steps, seconds,
+                                                   trained.best_path, trained.model, stopped_by=trained.stopped_by,
+                                                   best_step=trained.best_step, best_val=trained.best_val,
+                                                   test_seconds=time.perf_counter() - tested)
+                say(f"{label}: {trained.steps} steps in {seconds:.1f} s (stopped by {trained.stopped_by}), "
+                    f"test ADE {fmt(metrics['overall'].get('ade'))} FDE {fmt(metrics['overall'].get('fde'))}")
+                result.models = {k: result.models[k] for k in configs if k in result.models}  # baseline first
+                write_outputs(result, scenes["test"])
+    finally:
+        if side:
+            side.stop()
     distributed.barrier()  # every rank returns once rank 0 has written the run
     return result

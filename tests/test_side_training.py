@@ -1,0 +1,73 @@
+"""`socialpose run` trains the trajectory-only model in a second process beside the pose model:
+the same models as one after the other, resumable after a kill, a failing second process one line."""
+
+import json
+
+import pytest
+
+from socialpose_core.engine.config import TrainConfig
+from socialpose_core.engine.run import compare
+from socialpose_core.engine.side_training import LOG, SideTraining, start_side_training
+from socialpose_core.engine.trainer import TrainingError
+
+OPTIONS = dict(pose="3d", budget="smoke", data_options={"train": "24", "val": "8", "test": "8"}, checkpoint_every=2)
+
+
+def _quiet(_):
+    pass
+
+
+def _overall(result):
+    return {label: m.metrics["overall"] for label, m in result.models.items()}
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    return compare("vanilla_lstm", root=tmp_path_factory.mktemp("serial"), parallel=False, say=_quiet, **OPTIONS)
+
+
+def test_side_by_side_trains_the_models_of_one_after_the_other(tmp_path, serial):
+    said = []
+    side = compare("vanilla_lstm", root=tmp_path, name="side", parallel=True, say=said.append, **OPTIONS)
+    assert not serial.side_by_side and side.side_by_side
+    assert list(side.models) == ["baseline", "pose"]
+    assert _overall(side) == _overall(serial)
+    assert side.models["baseline"].steps == serial.models["baseline"].steps == 6
+    assert "second process" in said[0]
+    assert "step 6/6" in (tmp_path / "side" / "baseline" / LOG).read_text()
+    assert "two processes" in (tmp_path / "side" / "report.md").read_text()
+    written = json.loads((tmp_path / "side" / "metrics.json").read_text())
+    assert written["baseline"]["overall"] == serial.models["baseline"].metrics["overall"]
+
+
+def test_a_killed_side_by_side_run_resumes_to_the_same_models(tmp_path, serial):
+
+    def stopper(label):
+        def stop(step, total, logs):
+            if label == "pose" and step == 3:
+                raise KeyboardInterrupt
+        return stop
+
+    with pytest.raises(KeyboardInterrupt):
+        compare("vanilla_lstm", root=tmp_path, name="killed", parallel=True, say=_quiet, progress=stopper, **OPTIONS)
+    assert not (tmp_path / "killed" / "metrics.json").exists()
+    resumed = compare("vanilla_lstm", root=tmp_path, name="killed", parallel=True, resume=True, say=_quiet, **OPTIONS)
+    assert _overall(resumed) == _overall(serial)
+
+
+def test_a_failing_second_process_is_one_line_naming_its_folder(tmp_path):
+    config = TrainConfig(backbone="vanilla_lstm", data="no-such-dataset")
+    side = SideTraining(config, tmp_path / "baseline", threads=1)
+    with pytest.raises(TrainingError) as caught:
+        side.wait()
+    message = str(caught.value)
+    assert "\n" not in message and str(tmp_path / "baseline") in message and "no-such-dataset" in message
+
+
+def test_one_process_where_a_second_cannot_help(tmp_path):
+    configs = {"baseline": TrainConfig(backbone="vanilla_lstm"), "pose": TrainConfig(backbone="vanilla_lstm", pose="3d")}
+    assert start_side_training(None, None, configs, tmp_path) is None  # the suite runs torch on one thread
+    assert start_side_training(False, None, configs, tmp_path) is None
+    assert start_side_training(True, None, {"pose": configs["pose"]}, tmp_path) is None  # one model
+    assert start_side_training(True, object(), configs, tmp_path) is None  # data-parallel ranks
+    assert not (tmp_path / "baseline").exists()
