@@ -77,6 +77,8 @@ def test_the_entry_keeps_the_weights_and_the_record_of_the_run(run, zoo):
     assert meta["training"]["command"] == COMMAND and meta["training"]["converged"] is False
     assert meta["training"]["budget"] == "smoke" and meta["training"]["steps"] > 0
     assert meta["code_digest"] == training_code_digest("vanilla_lstm") and meta["commit"]
+    trained_by = json.loads((run / "training.json").read_text())["pose"]
+    assert (meta["commit"], meta["code_digest"]) == (trained_by["commit"], trained_by["code_digest"])
     assert meta["licence"] == "MIT"
     run_metrics = json.loads((run / "metrics.json").read_text())["pose"]
     assert meta["test_metrics"]["ade"] == run_metrics["overall"]["ade"]

@@ -14,6 +14,7 @@ import functools
 import hashlib
 import importlib
 import inspect
+import subprocess
 import sys
 from pathlib import Path
 
@@ -84,3 +85,21 @@ def source_digest(module_names) -> str:
 def training_code_digest(backbone: str) -> str:
     """The digest of the code that trains ``backbone``'s models (computed once per process)."""
     return source_digest(training_modules(backbone))
+
+
+def checkout_commit(folder=None) -> str:
+    """HEAD of the git checkout holding ``folder`` (default: this package's), ``-dirty`` with
+    uncommitted changes to tracked files; "unknown" outside a git checkout (an installed wheel)."""
+    folder = Path(folder) if folder is not None else Path(__file__).resolve().parent
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True, timeout=30)
+
+    try:
+        head = git("rev-parse", "HEAD")
+        if head.returncode:
+            return "unknown"
+        dirty = git("status", "--porcelain", "--untracked-files=no").stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head.stdout.strip() + ("-dirty" if dirty else "")

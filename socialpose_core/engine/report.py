@@ -90,7 +90,11 @@ def write_outputs(result: RunResult, test_scenes: list):
     if result.gain():
         metrics["gain"] = result.gain()
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
-    training = {l: m.training() for l, m in result.models.items()}
+    from socialpose_core.engine.code_digest import checkout_commit, training_code_digest
+
+    commit = checkout_commit()
+    training = {l: {**m.training(), "commit": commit, "code_digest": training_code_digest(m.config.backbone)}
+                for l, m in result.models.items()}
     (folder / "training.json").write_text(json.dumps(training, indent=2, sort_keys=True))
     header, rows = table_rows(result)
     any_config = next(iter(result.models.values())).config

@@ -5,8 +5,9 @@
 
 (or ``socialpose zoo build …``). The entry keeps the best checkpoint's weights and config and
 nothing of the training state, the run's test metrics (``RUN/metrics.json``) and training
-summary (``RUN/training.json``), the commit of the checkout and the digest of the code that
-trains the backbone (``socialpose zoo`` marks the entry stale when that code changes). A model
+summary (``RUN/training.json``), the commit and the digest of the code that trained it (as the
+run recorded them; a run from before they were recorded: those of the checkout building the entry;
+``socialpose zoo`` marks the entry stale when that code changes). A model
 not trained at budget ``converge`` is refused unless ``allow_unconverged`` (it is then marked so).
 """
 
@@ -16,7 +17,6 @@ import datetime
 import json
 import os
 import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 from typing import Optional
@@ -62,22 +62,6 @@ def data_licence(data: str, licence: Optional[str], attribution: Optional[str]) 
     return known
 
 
-def git_commit(folder: Path) -> str:
-    """HEAD of the checkout holding ``folder`` (``-dirty`` with uncommitted changes to tracked
-    files), or "unknown" outside a git checkout."""
-    def git(*args):
-        return subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True, timeout=30)
-
-    try:
-        head = git("rev-parse", "HEAD")
-        if head.returncode:
-            return "unknown"
-        dirty = git("status", "--porcelain", "--untracked-files=no").stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return head.stdout.strip() + ("-dirty" if dirty else "")
-
-
 def write_json(path: Path, value) -> None:
     """Write JSON atomically (a temporary file beside it replaces it)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
@@ -118,9 +102,8 @@ def build_entry(model_dir, name: str, zoo_dir=None, command: str = "", allow_unc
                 max_entry_bytes: int = MAX_ENTRY_BYTES, max_zoo_bytes: int = MAX_ZOO_BYTES) -> Entry:
     """Write zoo entry ``name`` for the model in ``model_dir`` into ``zoo_dir`` (the shipped folder
     by default) and list it in the folder's manifest; returns the new Entry."""
-    from socialpose_core.engine import checkpoint
     from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path, save_checkpoint
-    from socialpose_core.engine.code_digest import training_code_digest
+    from socialpose_core.engine.code_digest import checkout_commit, training_code_digest
 
     check_name(name)
     model_dir = Path(model_dir)
@@ -169,8 +152,8 @@ def build_entry(model_dir, name: str, zoo_dir=None, command: str = "", allow_unc
             "training": {"command": command.strip(), "budget": config.budget, "converged": converged,
                          "seed": config.seed, "stopped_by": training.get("stopped_by"), "steps": training.get("steps"),
                          "best_step": training.get("best_step"), "best_val_ade": training.get("best_val_ade")},
-            "commit": git_commit(Path(checkpoint.__file__).resolve().parent),  # the checkout of the core
-            # the digest the run recorded when it has one, else that of the code building the entry
+            # what the run recorded of the code that trained it, else the code building the entry
+            "commit": training.get("commit") or checkout_commit(),
             "code_digest": training.get("code_digest") or training_code_digest(config.backbone),
             "test_metrics": test,
             "weights": {"file": staged.name, "bytes": size, "sha256": file_sha256(staged)},
