@@ -202,8 +202,8 @@ TRAINING_OPTIONS = (
     ("log", Optional[str], typer.Option(None, "--log", help="tensorboard: TensorBoard event files beside "
                                         "steps.csv (needs the tensorboard extra)")),
     ("serial", bool, typer.Option(False, "--serial", help="train the trajectory-only and the pose model one after "
-                                  "the other (default on a CPU with two or more threads: side by side, in two "
-                                  "processes)")),
+                                  "the other (default where two or more cores are free to this process: side by "
+                                  "side, in two processes)")),
     ("nproc", int, typer.Option(1, "--nproc", help="data-parallel processes on this machine (torch.distributed); "
                                 "under torchrun leave it at 1")),
     ("device", str, DEVICE),

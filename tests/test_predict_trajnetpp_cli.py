@@ -39,7 +39,8 @@ def test_predict_writes_one_evaluator_file_per_ground_truth_file(tmp_path):
 
 
 def test_predict_trajnetpp_on_other_data_is_one_line(tmp_path):
-    trained = socialpose("train", "--budget", "smoke", "--out", str(tmp_path / "runs"), "--name", "s")
+    trained = socialpose("train", "--budget", "smoke", "--out", str(tmp_path / "runs"), "--name", "s",
+                         "--data-opt", "train=16", "--data-opt", "val=8", "--data-opt", "test=8")
     assert trained.returncode == 0, trained.stderr
     done = socialpose("predict", "--checkpoint", str(tmp_path / "runs" / "s" / "baseline"), "--format", "trajnetpp",
                       "--out", str(tmp_path / "p"))

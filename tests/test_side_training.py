@@ -7,6 +7,7 @@ import pytest
 
 from socialpose_core.engine.config import TrainConfig
 from socialpose_core.engine.run import compare
+from socialpose_core.engine import side_training
 from socialpose_core.engine.side_training import LOG, SideTraining, start_side_training
 from socialpose_core.engine.trainer import TrainingError
 
@@ -64,10 +65,24 @@ def test_a_failing_second_process_is_one_line_naming_its_folder(tmp_path):
     assert "\n" not in message and str(tmp_path / "baseline") in message and "no-such-dataset" in message
 
 
-def test_one_process_where_a_second_cannot_help(tmp_path):
+def test_one_process_where_a_second_cannot_help(tmp_path, monkeypatch):
     configs = {"baseline": TrainConfig(backbone="vanilla_lstm"), "pose": TrainConfig(backbone="vanilla_lstm", pose="3d")}
-    assert start_side_training(None, None, configs, tmp_path) is None  # the suite runs torch on one thread
     assert start_side_training(False, None, configs, tmp_path) is None
     assert start_side_training(True, None, {"pose": configs["pose"]}, tmp_path) is None  # one model
     assert start_side_training(True, object(), configs, tmp_path) is None  # data-parallel ranks
     assert not (tmp_path / "baseline").exists()
+    monkeypatch.setattr(side_training, "available_cores", lambda: 1)
+    assert start_side_training(None, None, configs, tmp_path) is None
+
+
+def test_socialpose_run_trains_side_by_side_unless_serial(tmp_path, monkeypatch):
+    from inprocess_cli import socialpose
+
+    monkeypatch.setattr(side_training, "available_cores", lambda: 2)
+    small = ["--budget", "smoke", "--data-opt", "train=16", "--data-opt", "val=8", "--data-opt", "test=8",
+             "--out", str(tmp_path)]
+    assert socialpose("run", *small, "--name", "side").returncode == 0
+    assert socialpose("run", *small, "--name", "serial", "--serial").returncode == 0
+    assert (tmp_path / "side" / "baseline" / LOG).is_file() and not (tmp_path / "serial" / "baseline" / LOG).exists()
+    metrics = [json.loads((tmp_path / n / "metrics.json").read_text()) for n in ("side", "serial")]
+    assert metrics[0] == metrics[1]

@@ -131,7 +131,7 @@ def compare(
     baseline: bool = True,
     say: Callable[[str], None] = print,
     progress=None,
-    parallel: Optional[bool] = None,
+    parallel: Optional[bool] = False,
     **overrides,
 ) -> RunResult:
     """Train ``backbone`` with ``pose`` (and, with ``baseline``, without), evaluate on the test split.
@@ -142,7 +142,8 @@ def compare(
     ``progress(label)`` returns a per-step callback ``(step, total, logs)`` or None.
 
     ``parallel``: train the trajectory-only model in a second process beside the pose model on the
-    CPU (engine/side_training.py); None (default) does so when torch has two or more threads.
+    CPU (engine/side_training.py); None: when this process may use two or more cores (what
+    ``socialpose run`` does unless ``--serial``).
     """
     from socialpose_core.datasets import check_skeletons, join_data_specs, parse_data_spec, split_data_specs
     from socialpose_core.engine import distributed

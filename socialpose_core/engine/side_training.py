@@ -2,7 +2,7 @@
 
 The two models of ``socialpose run`` share only their data. On a CPU a small recurrent backbone
 keeps about one core busy whatever its thread count, so on two cores the two models trained side
-by side, each with half the threads, take about the time of the slower one instead of the sum.
+by side take about the time of the slower one instead of the sum.
 
 The second process (``python -m socialpose_core.engine.side_training JOB PARENT_PID``) reads the
 same data and split from the same config, trains into the model's folder with resume (a killed run
@@ -30,19 +30,28 @@ POLL_SECONDS = 0.5
 PROGRESS_LINE = re.compile(r"step (\d+)/(\d+)(?: loss (\S+))?")
 
 
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 def start_side_training(parallel: Optional[bool], dist, configs: dict, folder: Path, progress=None):
     """A SideTraining of ``configs["baseline"]`` when the comparison trains two models on the CPU in
-    one process and ``parallel`` allows it (None: when torch has two or more threads); else None."""
+    one process and ``parallel`` allows it (None: when this process may use two or more cores), with
+    torch's threads shared out between the two processes; else None."""
     import torch
 
     from socialpose_core.engine import device as devices
 
     runtime = devices.current()
-    threads = torch.get_num_threads()
-    if (parallel is False or set(configs) != {"baseline", "pose"} or dist is not None or runtime.on_cuda
-            or (parallel is None and threads < 2)):
+    cores = available_cores()
+    if (not (parallel or parallel is None and cores >= 2) or set(configs) != {"baseline", "pose"}
+            or dist is not None or runtime.on_cuda):
         return None
-    return SideTraining(configs["baseline"], folder / "baseline", max(1, threads // 2), runtime.precision,
+    threads = max(1, min(torch.get_num_threads(), cores // 2))
+    return SideTraining(configs["baseline"], folder / "baseline", threads, runtime.precision,
                         progress("baseline") if progress else None)
 
 
