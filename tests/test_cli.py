@@ -4,6 +4,7 @@ import subprocess
 import sys
 import time
 
+import inprocess_cli as inprocess
 import pytest
 
 from installed_apps import dist_info_folder, env_with
@@ -45,7 +46,16 @@ def test_help_is_fast_and_imports_no_torch(tmp_path):
     (["evaluate", "--checkpoint", "/no/such.safetensors"], "no such checkpoint"),
 ])
 def test_user_mistakes_give_one_line_and_a_nonzero_exit(args, message, tmp_path):
-    out = socialpose(*args, cwd=tmp_path)
+    out = inprocess.socialpose(*args, cwd=tmp_path)  # the commands' code, without a torch import per case
+    _one_error_line(out, message)
+
+
+def test_a_mistake_through_the_real_entry_point_is_one_line(tmp_path):
+    _one_error_line(socialpose("run", "--plugin", "no_such_backbone", "--budget", "smoke", cwd=tmp_path),
+                    "unknown backbone 'no_such_backbone'")
+
+
+def _one_error_line(out, message):
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in out.stderr, out.stderr
