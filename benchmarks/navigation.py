@@ -2,8 +2,10 @@
 
     OMP_NUM_THREADS=1 python benchmarks/navigation.py [--backbone autobots] [--budget converge] [--episodes 2000]
                                               [--source synthetic|"Bandai walkers"] [--report-only]
+                                              [--predictors BASELINE POSE]
 
-Trains a trajectory-only and a 3D-pose predictor (``socialpose run``'s pair, same budget and
+Trains (or, with ``--predictors``, takes already trained: e.g. the zoo's converged models) a
+trajectory-only and a 3D-pose predictor (``socialpose run``'s pair, same budget and
 seed; the paper's AutoBots by default, trained to convergence) on the synthetic crowd and on the
 Bandai BVH clips (train split by clip), then runs the social-force robot on ``--episodes`` episodes
 of each source: synthetic long crowd episodes, and crowds of several real Bandai walkers
@@ -56,6 +58,44 @@ def train_pair(backbone: str, data: str, budget: str, root: Path, log):
     return paths, metrics
 
 
+def given_pair(specs: list[str], source: str):
+    """(trajectory-only, pose) checkpoints named by ``--predictors`` (files, model folders or zoo:NAME)
+    and what they record of their training: the test metrics and how training ended, from the zoo
+    entry or the run folder. Refused unless both were trained on ``source``'s reader with its
+    default options (the navigation crowds are that split's test clips) at budget converge."""
+    from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
+    from socialpose_core.datasets import parse_data_spec
+
+    paths, metrics, configs = [], {}, []
+    for label, spec in zip(("baseline", "pose"), specs):
+        path = resolve_checkpoint_path(spec)
+        config = Checkpoint(path).train_config()
+        if parse_data_spec(config.data)[0] != parse_data_spec(source)[0] or config.data_options:
+            raise SystemExit(f"--predictors {spec}: trained on {config.data} {config.data_options or ''}, not on "
+                             f"{source} with its default options (whose test clips the navigation crowds use)")
+        want = "none" if label == "baseline" else "3d"
+        if config.pose != want:
+            raise SystemExit(f"--predictors {spec}: a {config.pose} model where the {label} ({want}) is expected")
+        if spec.startswith("zoo:"):
+            from socialpose_zoo.entries import get
+
+            entry = get(spec[len("zoo:"):])
+            found = {**entry["test_metrics"], "stopped_by": entry["training"]["stopped_by"],
+                     "steps": entry["training"]["steps"]}
+        else:
+            run = path.parent.parent.parent  # RUN/<model>/checkpoints/best.safetensors
+            model = path.parent.parent.name
+            saved = json.loads((run / "metrics.json").read_text())[model]
+            found = {**saved["overall"], "stopped_by": stopped_by(saved, run, model)}
+        paths.append(path)
+        configs.append(config)
+        metrics[label] = found
+    if len({(c.backbone, c.budget, c.seed) for c in configs}) != 1:
+        raise SystemExit("--predictors: the two models differ in backbone, budget or seed: "
+                         + ", ".join(f"{c.backbone}/{c.budget}/seed {c.seed}" for c in configs))
+    return paths, metrics, configs[0]
+
+
 def paired_difference(outcomes: dict, label: str, base: str) -> dict:
     """``label`` minus ``base`` on the same episodes, with two standard errors of the paired mean:
     the collision rate (per episode 1 or 0) and the completion time over the episodes both complete."""
@@ -98,8 +138,13 @@ def main():
     parser.add_argument("--source", action="append", choices=["synthetic", "Bandai walkers"], help="default both")
     parser.add_argument("--root", type=Path, default=Path("/tmp/socialpose-navigation-bench"))
     parser.add_argument("--gif", type=int, default=1, help="episodes animated per source (GIFs under --root)")
+    parser.add_argument("--predictors", nargs=2, metavar=("BASELINE", "POSE"),
+                        help="use these trained models (checkpoint, model folder or zoo:NAME; trajectory only, then "
+                             "3D pose) instead of training a pair; with one --source")
     parser.add_argument("--report-only", action="store_true", help="rewrite navigation.md from the stored rows")
     args = parser.parse_args()
+    if args.predictors and len(args.source or []) != 1:
+        parser.error("--predictors: name the one --source they were trained for")
     rows = Rows("navigation")
     if not args.report_only:
         measure(rows, args)
@@ -117,9 +162,14 @@ def measure(rows: Rows, args):
         if args.source and title not in args.source:
             continue
         start = time.perf_counter()
-        (base_path, pose_path), train_metrics = train_pair(args.backbone, data, args.budget, args.root, log)
+        backbone, budget = args.backbone, args.budget
+        if args.predictors:
+            (base_path, pose_path), train_metrics, config = given_pair(args.predictors, data)
+            backbone, budget = config.backbone, config.budget
+        else:
+            (base_path, pose_path), train_metrics = train_pair(backbone, data, budget, args.root, log)
         base, pose = Predictor.from_checkpoint(base_path), Predictor.from_checkpoint(pose_path)
-        predictors = {f"w/ {args.backbone}": base, f"w/ {args.backbone} + 3D Pose": pose}
+        predictors = {f"w/ {backbone}": base, f"w/ {backbone} + 3D Pose": pose}
         simulated = time.perf_counter()
         out = args.root / f"navigation-{source.partition(':')[0]}"
         res = run_navigation(episodes=args.episodes, source=source, gif=args.gif, out=out, seed=0,
@@ -134,7 +184,8 @@ def measure(rows: Rows, args):
         differences = [paired_difference(res["outcomes"], labels[1], labels[0]),
                        paired_difference(res["outcomes"], labels[1], "w/o trajectory prediction")]
         stops = {l: m.get("stopped_by") for l, m in train_metrics.items()}
-        rows.add(title, {"backbone": args.backbone, "budget": args.budget, "episodes": res["episodes"],
+        rows.add(title, {"backbone": backbone, "budget": budget, "episodes": res["episodes"],
+                         "predictors": args.predictors or "trained by this script (train_pair)",
                          "differences": differences, "stopped_by": stops,
                          "common_episodes": res["common_episodes"], "table": res["table"],
                          "gifs": [Path(g).name for g in res["gifs"]], "fit": fit, "protocol": pose.protocol.describe(),
@@ -182,6 +233,9 @@ def sections(rows: dict) -> list[str]:
                   f"{r['episodes']} episodes; predictor `{r['backbone']}` at budget `{r['budget']}`, protocol "
                   f"{r['protocol']}; {r['common_episodes']} episodes completed by every row; simulated in "
                   f"{r['simulated_seconds']:.0f} s. {r['fit']}".rstrip(), "", r["table"], ""]
+        if isinstance(r.get("predictors"), list):
+            lines += ["Predictors given with `--predictors`: " + " and ".join(f"`{p}`" for p in r["predictors"])
+                      + " (not trained by this script).", ""]
         if r.get("stopped_by"):
             lines += ["Predictors' training ended by: " + "; ".join(
                 f"{'trajectory only' if l == 'baseline' else '3D pose'} {v or 'unrecorded'}"

@@ -145,6 +145,19 @@ def test_the_navigation_difference_is_paired_with_two_standard_errors():
     assert "outside two standard errors" in navigation.difference_text(d)
 
 
+def test_navigation_takes_trained_predictors_only_of_its_source_and_in_order():
+    import navigation
+
+    pair = ["zoo:vanilla_lstm-none-bandai", "zoo:vanilla_lstm-3d-bandai"]
+    paths, metrics, config = navigation.given_pair(pair, "bvh:/anywhere/bandai-motion-2-train")
+    assert all(p.suffix == ".safetensors" for p in paths) and config.backbone == "vanilla_lstm"
+    assert metrics["pose"]["stopped_by"] == "patience" and metrics["pose"]["ade"] < metrics["baseline"]["ade"]
+    with pytest.raises(SystemExit, match="where the baseline \\(none\\) is expected"):
+        navigation.given_pair(pair[::-1], "bvh:/anywhere")
+    with pytest.raises(SystemExit, match="not on synthetic"):
+        navigation.given_pair(pair, "synthetic")
+
+
 BANDAI = Path(__file__).resolve().parents[2] / "shared" / "data" / "bandai-motion-2-train"
 
 
