@@ -4,10 +4,11 @@ the same models as one after the other, resumable after a kill, a failing second
 import json
 
 import pytest
+from inprocess_cli import socialpose
 
+from socialpose_core.engine import side_training
 from socialpose_core.engine.config import TrainConfig
 from socialpose_core.engine.run import compare
-from socialpose_core.engine import side_training
 from socialpose_core.engine.side_training import LOG, SideTraining, start_side_training
 from socialpose_core.engine.trainer import TrainingError
 
@@ -27,18 +28,21 @@ def serial(tmp_path_factory):
     return compare("vanilla_lstm", root=tmp_path_factory.mktemp("serial"), parallel=False, say=_quiet, **OPTIONS)
 
 
-def test_side_by_side_trains_the_models_of_one_after_the_other(tmp_path, serial):
-    said = []
-    side = compare("vanilla_lstm", root=tmp_path, name="side", parallel=True, say=said.append, **OPTIONS)
-    assert not serial.side_by_side and side.side_by_side
-    assert list(side.models) == ["baseline", "pose"]
-    assert _overall(side) == _overall(serial)
-    assert side.models["baseline"].steps == serial.models["baseline"].steps == 6
-    assert "second process" in said[0]
+def test_socialpose_run_trains_side_by_side_the_models_of_one_after_the_other(tmp_path, serial, monkeypatch):
+    monkeypatch.setattr(side_training, "available_cores", lambda: 2)
+    args = ["run", "--budget", "smoke", "--pose", "3d", "--checkpoint-every", "2", "--out", str(tmp_path)]
+    args += [f"--data-opt={k}={v}" for k, v in OPTIONS["data_options"].items()]
+    side = socialpose(*args, "--name", "side")
+    assert side.returncode == 0, side.stderr
+    assert "second process" in side.stdout
     assert "step 6/6" in (tmp_path / "side" / "baseline" / LOG).read_text()
     assert "two processes" in (tmp_path / "side" / "report.md").read_text()
-    written = json.loads((tmp_path / "side" / "metrics.json").read_text())
-    assert written["baseline"]["overall"] == serial.models["baseline"].metrics["overall"]
+    alone = socialpose(*args, "--name", "alone", "--serial")
+    assert alone.returncode == 0, alone.stderr
+    assert not (tmp_path / "alone" / "baseline" / LOG).exists()
+    for name in ("side", "alone"):
+        written = json.loads((tmp_path / name / "metrics.json").read_text())
+        assert {label: written[label]["overall"] for label in ("baseline", "pose")} == _overall(serial), name
 
 
 def test_a_killed_side_by_side_run_resumes_to_the_same_models(tmp_path, serial):
@@ -73,16 +77,3 @@ def test_one_process_where_a_second_cannot_help(tmp_path, monkeypatch):
     assert not (tmp_path / "baseline").exists()
     monkeypatch.setattr(side_training, "available_cores", lambda: 1)
     assert start_side_training(None, None, configs, tmp_path) is None
-
-
-def test_socialpose_run_trains_side_by_side_unless_serial(tmp_path, monkeypatch):
-    from inprocess_cli import socialpose
-
-    monkeypatch.setattr(side_training, "available_cores", lambda: 2)
-    small = ["--budget", "smoke", "--data-opt", "train=16", "--data-opt", "val=8", "--data-opt", "test=8",
-             "--out", str(tmp_path)]
-    assert socialpose("run", *small, "--name", "side").returncode == 0
-    assert socialpose("run", *small, "--name", "serial", "--serial").returncode == 0
-    assert (tmp_path / "side" / "baseline" / LOG).is_file() and not (tmp_path / "serial" / "baseline" / LOG).exists()
-    metrics = [json.loads((tmp_path / n / "metrics.json").read_text()) for n in ("side", "serial")]
-    assert metrics[0] == metrics[1]
