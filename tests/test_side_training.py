@@ -34,7 +34,7 @@ def test_socialpose_run_trains_side_by_side_the_models_of_one_after_the_other(tm
     args += [f"--data-opt={k}={v}" for k, v in OPTIONS["data_options"].items()]
     side = socialpose(*args, "--name", "side")
     assert side.returncode == 0, side.stderr
-    assert "second process" in side.stdout
+    assert "in a second process beside the pose model" in " ".join(side.stdout.split())  # rich wraps lines
     assert "step 6/6" in (tmp_path / "side" / "baseline" / LOG).read_text()
     assert "two processes" in (tmp_path / "side" / "report.md").read_text()
     alone = socialpose(*args, "--name", "alone", "--serial")

@@ -194,9 +194,6 @@ def compare(
                        data_seconds=data_seconds)
     side = start_side_training(parallel, dist, configs, folder, progress)  # None: one model after the other
     result.side_by_side = side is not None
-    if side:
-        say(f"baseline: training in a second process beside the pose model, {side.threads} thread(s) each "
-            "(--serial: one after the other)")
     try:
         with torch_threads(side.threads if side else None):
             for label in ("pose", "baseline") if side else configs:
@@ -215,8 +212,9 @@ def compare(
                                                    trained.best_path, trained.model, stopped_by=trained.stopped_by,
                                                    best_step=trained.best_step, best_val=trained.best_val,
                                                    test_seconds=time.perf_counter() - tested)
-                say(f"{label}: {trained.steps} steps in {seconds:.1f} s (stopped by {trained.stopped_by}), "
-                    f"test ADE {fmt(metrics['overall'].get('ade'))} FDE {fmt(metrics['overall'].get('fde'))}")
+                say(f"{label}: {trained.steps} steps in {seconds:.1f} s (stopped by {trained.stopped_by}"
+                    + (f"; in a second process beside the pose model, {side.threads} thread(s) each" if beside else "")
+                    + f"), test ADE {fmt(metrics['overall'].get('ade'))} FDE {fmt(metrics['overall'].get('fde'))}")
                 result.models = {k: result.models[k] for k in configs if k in result.models}  # baseline first
                 write_outputs(result, scenes["test"])
     finally:
