@@ -333,7 +333,9 @@ def bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_
         size = config.batch_size
         train_flops = step_flops[pose] / size if trainable else 0.0
         model.eval()
-        infer_flops = statistics.fmean(count_flops(lambda b=b: model(b)) for b in test_batches[pose][:5])
+        # a model without weights does no matmul: counted, 0 (and the counter's import costs ~5 CPU s)
+        infer_flops = statistics.fmean(count_flops(lambda b=b: model(b)) for b in test_batches[pose][:5]) \
+            if trainable else 0.0
         scenes_s = size / step_s[pose] if trainable else None
         lat = latency[pose]
         rows[pose] = {

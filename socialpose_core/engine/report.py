@@ -113,8 +113,8 @@ def write_outputs(result: RunResult, test_scenes: list):
                   _markdown_table(*per_dataset), ""]
     lines += ["## Per trajectory type", "", _group_table(result, "by_traj_type"), "",
               "## Per agent class", "", _group_table(result, "by_agent_class"), "", "## Training", "",
-              f"- data: {result.data_seconds:.1f} s to read or generate the scenes (the dataset cache makes a "
-              "second read fast)"]
+              f"- data: {result.data_seconds:.1f} s to read or generate the scenes (the file readers cache what "
+              "they parse, so a second read is fast)"]
     for l, m in result.models.items():
         lines.append(f"- {l}: {m.steps} optimiser steps, stopped by {m.stopped_by}, {m.seconds:.1f} s "
                      f"({m.test_seconds:.1f} s of it testing), checkpoint `{m.best_path.relative_to(folder)}` "
