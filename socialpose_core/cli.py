@@ -306,7 +306,7 @@ def _model_and_splits(options: dict, device):
     names other data), its layout resolved against the scenes of --split."""
     import attrs
 
-    from socialpose_core.datasets import check_skeletons, join_data_specs
+    from socialpose_core.datasets import DataError, check_skeletons, join_data_specs
     from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
     from socialpose_core.engine.config import ConfigError
     from socialpose_core.engine.run import load_data
@@ -320,7 +320,13 @@ def _model_and_splits(options: dict, device):
     if data:
         data = join_data_specs([data] if isinstance(data, str) else data)
         config = attrs.evolve(config, data=data, data_options=data_options(options["data_opt"]))
-    dataset = load_data(config.data, config.data_options)
+    try:
+        dataset = load_data(config.data, config.data_options)
+    except DataError as error:
+        if data or "no such file" not in str(error):
+            raise
+        raise DataError(f"{error} (the data this model was trained on, as its checkpoint records it; pass "
+                        "--data NAME:PATH where that data lies on this machine)") from None
     check_skeletons(dataset, config.pose)
     splits = split_scenes(config, dataset)
     resolve_layout(config, splits[split])

@@ -102,3 +102,20 @@ def test_plugins_and_datasets_listings():
         assert name in plugins
     datasets = socialpose("datasets").stdout
     assert "synthetic  9 + 12 steps at 2.5 fps" in datasets
+
+
+def test_a_checkpoint_whose_data_moved_says_to_pass_data(tmp_path):
+    data = tmp_path / "table.csv"
+    rows = ["frame,id,x,y"] + [f"{frame},{agent},{0.04 * frame + agent},{agent * 1.5}"
+                               for agent in range(3) for frame in range(0, 2000, 10)]
+    data.write_text("\n".join(rows) + "\n")
+    trained = inprocess.socialpose("train", "--data", f"csv:{data}", "--budget", "smoke", "--out", tmp_path / "runs",
+                                   "--name", "t")
+    assert trained.returncode == 0, trained.stderr
+    data.rename(tmp_path / "moved.csv")
+    out = inprocess.socialpose("evaluate", "--checkpoint", tmp_path / "runs" / "t" / "baseline")
+    _one_error_line(out, "pass --data NAME:PATH where that data lies on this machine")
+    assert str(data) in out.stderr
+    moved = inprocess.socialpose("evaluate", "--checkpoint", tmp_path / "runs" / "t" / "baseline",
+                                 "--data", f"csv:{tmp_path / 'moved.csv'}", "--out", tmp_path / "m.json")
+    assert moved.returncode == 0, moved.stderr
