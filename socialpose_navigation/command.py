@@ -19,6 +19,7 @@ from socialpose_core.cli_support import runtime, user_errors
 
 EPISODES_PER_CROWD = 5  # trials drawn from each recorded crowd (different egos and start times)
 EXTRA_ROWS = ("cv", "oracle")
+OUTCOMES = "outcomes"  # under --out: each method's outcomes, so a killed run resumes per method
 
 
 def load_source(source: str, count: int, seed: int = 1000):
@@ -129,17 +130,22 @@ def run_navigation(checkpoint=None, baseline_checkpoint=None, episodes: int = 30
     say(f"{episodes} episodes on {len(crowds)} {source.partition(':')[0]} crowds; "
         f"{', '.join(methods)}")
     runs = {}
+    out = Path(out)
     for label, method in methods.items():
-        runs[label] = simulate(crowds, trials, nav, forces, predictor=None if method in (None, "oracle") else method,
-                               oracle=method == "oracle")
+        key = _run_key(source, episodes, seed, nav, forces, label, method)
+        runs[label] = _stored_outcomes(out, label, key, trials)
+        if runs[label] is None:
+            runs[label] = simulate(crowds, trials, nav, forces, predictor=None if method in (None, "oracle") else method,
+                                   oracle=method == "oracle")
+            _store_outcomes(out, label, key, runs[label])
+        else:
+            say(f"{label}: the outcomes of an earlier run of these episodes ({out / OUTCOMES})")
         s = summarise(runs[label])
         say(f"{label}: success {s['success_rate'] * 100:.1f} %, collisions {s['collision_rate'] * 100:.1f} %, "
             f"timeouts {s['timeout_rate'] * 100:.1f} %")
     summaries = {label: summarise(o) for label, o in runs.items()}
     common, n_common = common_time(runs)
     text = table(summaries, common)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     gifs = []
     chosen = list(gif_episodes) if gif_episodes else _pick_gifs(runs, gif, focus)
     for i in chosen:
@@ -166,6 +172,57 @@ def run_navigation(checkpoint=None, baseline_checkpoint=None, episodes: int = 30
     (out / "table.md").write_text(f"Robot navigation, {episodes} episodes of {source.partition(':')[0]} crowds "
                                   f"(seed {seed}); common episodes: {n_common}.\n\n{text}\n")
     return {**results, "table": text, "runs": runs, "trials": trials}
+
+
+def _run_key(source, episodes, seed, nav, forces, label, method) -> str:
+    """A digest of what one method's outcomes depend on: the episodes, the navigator, the method
+    (a predictor by its config and weights)."""
+    import hashlib
+
+    import attrs
+
+    h = hashlib.sha256(json.dumps([source, episodes, seed, attrs.asdict(nav), attrs.asdict(forces), label],
+                                  sort_keys=True, default=str).encode())
+    if method not in (None, "oracle"):
+        h.update(json.dumps(method.config.to_dict(), sort_keys=True, default=str).encode())
+        for name, tensor in sorted(method.model.state_dict().items()):
+            h.update(name.encode() + tensor.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _outcomes_path(out: Path, label: str) -> Path:
+    return out / OUTCOMES / f"{_slug(label)}.json"
+
+
+def _store_outcomes(out: Path, label: str, key: str, outcomes) -> None:
+    """One method's outcomes, written atomically as it finishes: a killed run keeps the methods done."""
+    import os
+
+    path = _outcomes_path(out, label)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = [{"trial": o.trial.trial_id, "result": o.result, "time_s": o.time_s, "min_distance_m": o.min_distance_m,
+             "path": o.path.tolist()} for o in outcomes]
+    tmp = path.with_name(f".tmp-{path.name}")
+    tmp.write_text(json.dumps({"key": key, "outcomes": rows}))
+    os.replace(tmp, path)
+
+
+def _stored_outcomes(out: Path, label: str, key: str, trials):
+    """The stored outcomes of ``label`` when they were simulated for the same ``key`` and trials, else None."""
+    import numpy as np
+
+    from socialpose_navigation.simulation import Outcome
+
+    path = _outcomes_path(out, label)
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    rows = stored.get("outcomes") if isinstance(stored, dict) and stored.get("key") == key else None
+    if not isinstance(rows, list) or [r.get("trial") for r in rows] != [t.trial_id for t in trials]:
+        return None
+    return [Outcome(trial, r["result"], r["time_s"], r["min_distance_m"], np.asarray(r["path"], float))
+            for trial, r in zip(trials, rows)]
 
 
 def _constant_velocity(reference):

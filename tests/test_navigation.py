@@ -214,6 +214,28 @@ def test_navigate_command_writes_the_table(tmp_path):
     assert (tmp_path / "results.json").is_file() and res["summaries"]["w/ cv"]["episodes"] == 4
 
 
+def test_a_rerun_takes_each_methods_stored_outcomes_and_only_for_the_same_episodes(tmp_path, monkeypatch):
+    from socialpose_navigation import command
+
+    said = []
+    first = command.run_navigation(episodes=3, gif=0, out=tmp_path, predictors={"w/ cv": constant_velocity_predictor()},
+                                   say=said.append)
+    assert not any("earlier run" in line for line in said)
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("simulated again")
+
+    monkeypatch.setattr("socialpose_navigation.simulation.simulate", no_simulation)
+    said.clear()
+    again = command.run_navigation(episodes=3, gif=0, out=tmp_path, predictors={"w/ cv": constant_velocity_predictor()},
+                                   say=said.append)
+    assert sum("earlier run" in line for line in said) == 2
+    assert again["outcomes"] == first["outcomes"] and again["table"] == first["table"]
+    with pytest.raises(AssertionError, match="simulated again"):  # other episodes: simulated, not reused
+        command.run_navigation(episodes=3, seed=1, gif=0, out=tmp_path,
+                               predictors={"w/ cv": constant_velocity_predictor()}, say=said.append)
+
+
 def test_an_episode_is_animated(tmp_path):
     from PIL import Image
 
