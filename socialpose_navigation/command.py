@@ -175,16 +175,19 @@ def run_navigation(checkpoint=None, baseline_checkpoint=None, episodes: int = 30
 
 
 def _run_key(source, episodes, seed, nav, forces, label, method) -> str:
-    """A digest of what one method's outcomes depend on: the episodes, the navigator, the method
-    (a predictor by its config and weights)."""
+    """A digest of what one method's outcomes depend on: the episodes, the navigator and its code,
+    the method (a predictor by the code of its backbone, its config and its weights)."""
     import hashlib
 
     import attrs
 
-    h = hashlib.sha256(json.dumps([source, episodes, seed, attrs.asdict(nav), attrs.asdict(forces), label],
-                                  sort_keys=True, default=str).encode())
+    from socialpose_core.engine.code_digest import source_digest, training_code_digest
+
+    h = hashlib.sha256(json.dumps([source, episodes, seed, attrs.asdict(nav), attrs.asdict(forces), label,
+                                   source_digest([__package__])], sort_keys=True, default=str).encode())
     if method not in (None, "oracle"):
-        h.update(json.dumps(method.config.to_dict(), sort_keys=True, default=str).encode())
+        h.update(json.dumps([training_code_digest(method.config.backbone), method.config.to_dict()],
+                            sort_keys=True, default=str).encode())
         for name, tensor in sorted(method.model.state_dict().items()):
             h.update(name.encode() + tensor.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()

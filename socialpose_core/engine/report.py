@@ -83,6 +83,8 @@ def dataset_table(result: RunResult) -> Optional[tuple[list[str], list[list[str]
 
 
 def write_outputs(result: RunResult, test_scenes: list):
+    from socialpose_core.engine.code_digest import checkout_commit, training_code_digest
+
     folder = result.folder
     configs = {l: m.config.to_dict() for l, m in result.models.items()}
     (folder / "config.json").write_text(json.dumps(configs, indent=2, sort_keys=True))
@@ -90,8 +92,6 @@ def write_outputs(result: RunResult, test_scenes: list):
     if result.gain():
         metrics["gain"] = result.gain()
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
-    from socialpose_core.engine.code_digest import checkout_commit, training_code_digest
-
     commit = checkout_commit()
     training = {l: {**m.training(), "commit": commit, "code_digest": training_code_digest(m.config.backbone)}
                 for l, m in result.models.items()}

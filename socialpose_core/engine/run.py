@@ -207,11 +207,12 @@ def compare(
                     continue
                 tested = time.perf_counter()
                 metrics = test_metrics(trained.model, trained.config, scenes)
-                seconds = (trained.seconds if beside else tested - start) + time.perf_counter() - tested
+                test_seconds = time.perf_counter() - tested
+                seconds = (trained.seconds if beside else tested - start) + test_seconds
                 result.models[label] = ModelResult(label, trained.config, metrics, trained.steps, seconds,
                                                    trained.best_path, trained.model, stopped_by=trained.stopped_by,
                                                    best_step=trained.best_step, best_val=trained.best_val,
-                                                   test_seconds=time.perf_counter() - tested)
+                                                   test_seconds=test_seconds)
                 say(f"{label}: {trained.steps} steps in {seconds:.1f} s (stopped by {trained.stopped_by}"
                     + (f"; in a second process beside the pose model, {side.threads} thread(s) each" if beside else "")
                     + f"), test ADE {fmt(metrics['overall'].get('ade'))} FDE {fmt(metrics['overall'].get('fde'))}")

@@ -47,8 +47,8 @@ def start_side_training(parallel: Optional[bool], dist, configs: dict, folder: P
 
     runtime = devices.current()
     cores = available_cores()
-    if (not (parallel or parallel is None and cores >= 2) or set(configs) != {"baseline", "pose"}
-            or dist is not None or runtime.on_cuda):
+    wanted = cores >= 2 if parallel is None else parallel
+    if not wanted or set(configs) != {"baseline", "pose"} or dist is not None or runtime.on_cuda:
         return None
     threads = max(1, min(torch.get_num_threads(), cores // 2))
     return SideTraining(configs["baseline"], folder / "baseline", threads, runtime.precision,
