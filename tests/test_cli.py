@@ -62,6 +62,8 @@ def _one_error_line(out, message):
 
 
 def test_run_then_evaluate_reproduces_metrics_exactly(tmp_path):
+    # the run through the real entry point (as a user types it, its second process included); the
+    # commands that read it back in this process
     out = socialpose("run", "--budget", "smoke", "--pose", "3d", "--out", str(tmp_path), "--name", "r", *SMOKE_DATA)
     assert out.returncode == 0, out.stderr
     assert "trajectory only" in out.stdout and "+ 3D pose" in out.stdout and "gain" in out.stdout
@@ -71,15 +73,15 @@ def test_run_then_evaluate_reproduces_metrics_exactly(tmp_path):
     assert (folder / "pose" / "checkpoints" / "best.safetensors").is_file()
     metrics = json.loads((folder / "metrics.json").read_text())
     assert set(metrics) == {"baseline", "pose", "gain"}
-    again = socialpose("evaluate", "--checkpoint", str(folder / "pose"), "--out", str(tmp_path / "ev.json"))
+    again = inprocess.socialpose("evaluate", "--checkpoint", str(folder / "pose"), "--out", str(tmp_path / "ev.json"))
     assert again.returncode == 0, again.stderr
     assert_close_metrics(json.loads((tmp_path / "ev.json").read_text()), metrics["pose"])
-    pred = socialpose("predict", "--checkpoint", str(folder / "pose"), "--out", str(tmp_path / "p.ndjson"))
+    pred = inprocess.socialpose("predict", "--checkpoint", str(folder / "pose"), "--out", str(tmp_path / "p.ndjson"))
     assert pred.returncode == 0, pred.stderr
     rows = [json.loads(line) for line in (tmp_path / "p.ndjson").read_text().splitlines()]
     assert len(rows) == 16 and len(rows[0]["agents"][0]["modes"][0]) == 12
     # the same name again is refused instead of overwriting the run
-    clash = socialpose("run", "--budget", "smoke", "--out", str(tmp_path), "--name", "r", *SMOKE_DATA)
+    clash = inprocess.socialpose("run", "--budget", "smoke", "--out", str(tmp_path), "--name", "r", *SMOKE_DATA)
     assert clash.returncode == 2 and "already holds a run" in clash.stderr
 
 
@@ -90,17 +92,17 @@ def test_run_on_data_without_pose_trains_the_trajectory_model_alone(tmp_path):
         for frame in range(0, 2000, 10):
             rows.append(f"{frame},{agent},{0.04 * frame + agent},{agent * 1.5 + 0.001 * frame}")
     data.write_text("\n".join(rows) + "\n")
-    out = socialpose("run", "--data", f"csv:{data}", "--budget", "smoke", "--out", str(tmp_path / "runs"))
+    out = inprocess.socialpose("run", "--data", f"csv:{data}", "--budget", "smoke", "--out", str(tmp_path / "runs"))
     assert out.returncode == 0, out.stderr
     assert "has no pose: training the trajectory-only model alone" in out.stdout
     assert "+ 3D pose" not in out.stdout
 
 
 def test_plugins_and_datasets_listings():
-    plugins = socialpose("plugins").stdout
+    plugins = inprocess.socialpose("plugins").stdout
     for name in ("core  (socialpose", "adapters  (socialpose", "lstm  (socialpose-plugin-lstm"):
         assert name in plugins
-    datasets = socialpose("datasets").stdout
+    datasets = inprocess.socialpose("datasets").stdout
     assert "synthetic  9 + 12 steps at 2.5 fps" in datasets
 
 

@@ -884,7 +884,11 @@ def _load(path: Optional[str], options: dict[str, str]) -> Dataset:
     if units not in ("m", "px"):
         raise DataError(f"--data-opt units={units}: expected m (ground plane) or px (the camera's pixel tracks)")
     config = CrowdConfig(cyclists=cyclists, occlusion=occlusion, pixel_tracks=units == "px")
-    return generate_dataset(counts["train"], counts["val"], counts["test"], seed=seed, config=config)
+    from socialpose_core.datasets.cache import cached_load
+
+    # no input files: the key is this module's code and the options (the cache round trip is exact)
+    return cached_load("synthetic", [], options,
+                       lambda: generate_dataset(counts["train"], counts["val"], counts["test"], seed=seed, config=config))
 
 
 SPEC = DatasetSpec(

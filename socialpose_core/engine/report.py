@@ -82,7 +82,9 @@ def dataset_table(result: RunResult) -> Optional[tuple[list[str], list[list[str]
     return header, rows
 
 
-def write_outputs(result: RunResult, test_scenes: list):
+def write_outputs(result: RunResult, test_scenes: list, figures: bool = True):
+    """The run folder's config, metrics, training record and report; with ``figures`` also its PNGs
+    (drawn once, when the last model is in: they cost more than all the rest)."""
     from socialpose_core.engine.code_digest import checkout_commit, training_code_digest
 
     folder = result.folder
@@ -113,8 +115,8 @@ def write_outputs(result: RunResult, test_scenes: list):
                   _markdown_table(*per_dataset), ""]
     lines += ["## Per trajectory type", "", _group_table(result, "by_traj_type"), "",
               "## Per agent class", "", _group_table(result, "by_agent_class"), "", "## Training", "",
-              f"- data: {result.data_seconds:.1f} s to read or generate the scenes (the file readers cache what "
-              "they parse, so a second read is fast)"]
+              f"- data: {result.data_seconds:.1f} s to read or generate the scenes (cached after the first "
+              "load, so a second run reads them fast)"]
     for l, m in result.models.items():
         lines.append(f"- {l}: {m.steps} optimiser steps, stopped by {m.stopped_by}, {m.seconds:.1f} s "
                      f"({m.test_seconds:.1f} s of it testing), checkpoint `{m.best_path.relative_to(folder)}` "
@@ -123,6 +125,8 @@ def write_outputs(result: RunResult, test_scenes: list):
         lines.append("- the two models trained at the same time, in two processes (`--serial`: one after the other)")
     lines += ["", "![learning curves](curves.png)", "", "![test scenes](scenes.png)", ""]
     (folder / "report.md").write_text("\n".join(lines))
+    if not figures:
+        return
     try:
         from socialpose_core.plots import draw_learning_curves, draw_run_scenes
 

@@ -217,7 +217,7 @@ def compare(
                     + (f"; in a second process beside the pose model, {side.threads} thread(s) each" if beside else "")
                     + f"), test ADE {fmt(metrics['overall'].get('ade'))} FDE {fmt(metrics['overall'].get('fde'))}")
                 result.models = {k: result.models[k] for k in configs if k in result.models}  # baseline first
-                write_outputs(result, scenes["test"])
+                write_outputs(result, scenes["test"], figures=len(result.models) == len(configs))
     finally:
         if side:
             side.stop()
