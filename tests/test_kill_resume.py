@@ -35,6 +35,7 @@ def _env():
     return {**os.environ, "OMP_NUM_THREADS": "1"}
 
 
+@pytest.mark.slow
 def test_sigkill_mid_epoch_then_resume_equals_an_uninterrupted_run(tmp_path):
     full = subprocess.Popen(_command(tmp_path, "full"), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     ckdir = tmp_path / "cut" / "baseline" / "checkpoints"

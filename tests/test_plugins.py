@@ -148,6 +148,7 @@ def test_register_commands_records_what_each_plugin_added_and_survives_a_broken_
         manager.unregister("broken-commands")
 
 
+@pytest.mark.slow
 def test_the_template_plugin_installs_through_its_entry_point_and_runs(tmp_path):
     template = ROOT / "examples" / "socialpose-plugin-template"
     dist = tmp_path / "socialpose_plugin_template-0.1.0.dist-info"

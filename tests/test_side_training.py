@@ -28,6 +28,7 @@ def serial(tmp_path_factory):
     return compare("vanilla_lstm", root=tmp_path_factory.mktemp("serial"), parallel=False, say=_quiet, **OPTIONS)
 
 
+@pytest.mark.slow
 def test_socialpose_run_trains_side_by_side_the_models_of_one_after_the_other(tmp_path, serial, monkeypatch):
     monkeypatch.setattr(side_training, "available_cores", lambda: 2)
     args = ["run", "--budget", "smoke", "--pose", "3d", "--checkpoint-every", "2", "--out", str(tmp_path)]
@@ -45,6 +46,7 @@ def test_socialpose_run_trains_side_by_side_the_models_of_one_after_the_other(tm
         assert {label: written[label]["overall"] for label in ("baseline", "pose")} == _overall(serial), name
 
 
+@pytest.mark.slow
 def test_a_killed_side_by_side_run_resumes_to_the_same_models(tmp_path, serial):
 
     def stopper(label):
