@@ -24,6 +24,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -38,10 +39,18 @@ PROVENANCE = ("commit", "dirty", "machine", "threads", "stale", "commit_from", "
 
 
 class Rows:
-    def __init__(self, name: str):
-        self.path = HERE / "results" / f"{name}.json"
+    def __init__(self, name: str, path: Optional[Path] = None):
+        self.path = path or HERE / "results" / f"{name}.json"
         self.rows: dict[str, dict] = json.loads(self.path.read_text()) if self.path.is_file() else {}
         self._added: set[str] = set()
+
+    @classmethod
+    def behind(cls, name: str, report: Path) -> "Rows":
+        """The rows behind the report ``report``: benchmarks/results/NAME.json for the committed
+        benchmarks/NAME.md, else ``report`` with the suffix .json (so ``--out`` elsewhere never
+        touches the committed rows)."""
+        committed = (HERE / f"{name}.md").resolve()
+        return cls(name, None if Path(report).resolve() == committed else Path(report).with_suffix(".json"))
 
     def done(self, key: str) -> bool:
         """Measured, not stale and not failed (a stale or failed row is measured again)."""

@@ -1,12 +1,13 @@
 """Data-parallel throughput: 1 process against 2 processes (torch.distributed, gloo) → benchmarks/scale.md.
 
-    python benchmarks/scale.py [--backbones vanilla_lstm,social_lstm] [--steps 40] [--batch 64] [--report-only]
+    python benchmarks/scale.py [--backbones vanilla_lstm,social_lstm] [--steps 40] [--batch 64] [--out PATH] [--report-only]
 
 Each configuration trains the full-size model (budget ``tiny`` widths) on the synthetic crowd with
 the same global batch and seed; rank 0 times every optimiser step and the table reports the
 median step as scenes per second (global batch / step time), so validation pauses and start-up
 do not count. Each configuration is a row of benchmarks/results/scale.json (``--report-only``
-rewrites the Markdown from them). Ranks are started the way ``socialpose train --nproc N`` starts them (torchrun's
+rewrites the Markdown from them; `--out PATH` writes the report there and its rows beside it). Ranks
+are started the way ``socialpose train --nproc N`` starts them (torchrun's
 environment variables); on a cluster the same training runs under torchrun across nodes:
 
     torchrun --nnodes 2 --nproc-per-node 8 --rdzv-backend c10d --rdzv-endpoint HOST:29500 \\
@@ -123,7 +124,7 @@ def main():
     parser.add_argument("--out", default=str(HERE / "scale.md"))
     parser.add_argument("--report-only", action="store_true", help="rewrite the Markdown from the stored rows")
     args = parser.parse_args()
-    rows = Rows("scale")
+    rows = Rows.behind("scale", Path(args.out))  # --out elsewhere: its rows beside it
     command = "python benchmarks/scale.py" + "".join(f" {a}" for a in sys.argv[1:] if a != "--report-only")
     run = time.strftime("%Y-%m-%d %H:%M:%S")  # the ratios compare rows of one run only
     for backbone in [] if args.report_only else args.backbones.split(","):

@@ -850,16 +850,6 @@ def tables(rows: dict) -> list[str]:
     return lines
 
 
-def rows_for(out: Path) -> Rows:
-    """The rows behind the report ``out``: benchmarks/results/speed.json for benchmarks/speed.md,
-    else ``out`` with the suffix .json (so ``--out`` elsewhere never touches the committed rows)."""
-    rows = Rows("speed")
-    if out.resolve() != (HERE / "speed.md").resolve():
-        rows.path = out.with_suffix(".json")
-        rows.rows = json.loads(rows.path.read_text()) if rows.path.is_file() else {}
-    return rows
-
-
 def side_key(name: str, threads: int) -> str:
     return f"side by side | {name} | {threads} thread{'s' if threads > 1 else ''}"
 
@@ -913,7 +903,7 @@ def main():
         return rss_worker(args.rss_worker, args.rss_recompute)
     if args.memory_worker:
         return memory_worker(str(args.trajnetpp), args.fraction)
-    rows = rows_for(args.out)
+    rows = Rows.behind("speed", args.out)
     if args.report_only:
         return write_markdown(args.out, rows)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))

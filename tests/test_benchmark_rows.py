@@ -164,3 +164,12 @@ def test_marking_stale_does_not_write_back_a_copy_older_than_the_file(results_he
     rows.Rows("t").add("a", {"budget": "small"})  # remeasured after reader read the file
     reader.mark_stale("x")
     assert rows.Rows("t").rows["a"]["budget"] == "small" and "stale" in rows.Rows("t").rows["a"]
+
+
+def test_the_rows_behind_a_report_elsewhere_lie_beside_it(tmp_path):
+    committed = rows.Rows.behind("scale", rows.HERE / "scale.md")
+    assert committed.path == rows.HERE / "results" / "scale.json"
+    (tmp_path / "scale.json").write_text(json.dumps({"k": {"scenes_s": 1.0}}))
+    elsewhere = rows.Rows.behind("scale", tmp_path / "scale.md")
+    assert elsewhere.path == tmp_path / "scale.json" and elsewhere.rows == {"k": {"scenes_s": 1.0}}
+    assert rows.Rows.behind("scale", tmp_path / "new.md").rows == {}
