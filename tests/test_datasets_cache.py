@@ -197,3 +197,22 @@ def test_the_key_covers_the_readers_code_and_what_it_imports(tmp_path, monkeypat
     assert made == [1, 2]
     assert "socialpose_core.datasets.tracks" in cache._imported_names(
         Path(cache.__file__).with_name("trajnetpp.py"), "socialpose_core.datasets.trajnetpp")
+
+
+def test_the_synthetic_crowd_is_generated_once_and_read_back_exactly(tmp_path, monkeypatch):
+    from socialpose_core.datasets import load_dataset, synthetic
+
+    monkeypatch.setenv("SOCIALPOSE_CACHE", str(tmp_path / "c"))
+    generated = []
+    real = synthetic.generate_dataset
+    monkeypatch.setattr(synthetic, "generate_dataset", lambda *a, **k: generated.append(1) or real(*a, **k))
+    options = {"train": "6", "val": "2", "test": "2", "units": "px"}
+    first, again = load_dataset("synthetic", options), load_dataset("synthetic", options)
+    assert len(generated) == 1 and len(list((tmp_path / "c").glob("synthetic-*.safetensors"))) == 1
+    for a, b in zip(first.train + first.test, again.train + again.test):
+        assert a.meta == b.meta
+        for field in ("traj", "valid", "agent_class", "pose3d", "joint_valid3d", "pose2d", "joint_valid2d"):
+            x, y = getattr(a, field), getattr(b, field)
+            assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True), field
+    load_dataset("synthetic", {**options, "seed": "1"})  # other options: generated anew
+    assert len(generated) == 2
