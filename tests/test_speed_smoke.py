@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 SPEED = REPO / "benchmarks" / "speed.py"
 HOTEL = REPO.parent / "shared" / "data" / "trajnetpp-real" / "trajdata" / "train" / "biwi_hotel.ndjson"
 COMMITTED = REPO / "benchmarks" / "results" / "speed.json"
-pytestmark = pytest.mark.slow  # each test starts the script (and it its trainers) in processes of its own
+pytestmark = pytest.mark.slow  # each test runs the script, which trains in processes of its own
 
 
 @pytest.mark.skipif(not HOTEL.is_file(), reason="../shared/data/trajnetpp-real is absent")
