@@ -38,7 +38,12 @@ DEFAULT_SEEDS = "0,1,2"
 # Trajnet++'s evaluator reads (socialpose_core/datasets/trajnetpp_writer.py, as `socialpose predict
 # --format trajnetpp`), scored by trajnetplusplustools as the evaluator scores them
 # (trajnetpp_official.py). Without trajnetplusplustools the column says so.
+# Its reader gathers a scene's rows from every overlapping scene's predictions, so its cost grows
+# with the square of a file's scenes: crowds_students003 whole (4262 scenes, 256 MB of
+# predictions) did not finish in 13 min, a seeded 1000 of its scenes took about 2 min; at most
+# OFFICIAL_SCENES per recording are scored.
 NOT_MEASURED = "not measured (trajnetplusplustools is not installed)"
+OFFICIAL_SCENES = 500
 
 
 def report_path(budget: str) -> Path:
@@ -67,9 +72,26 @@ def measure(backbone, budget, seed, root, row_minutes):
     return row if official_row is None else {**row, "official": official_row}
 
 
+def official_scenes(scenes: list) -> list:
+    """The test scenes the official column scores: every scene of a recording of at most
+    OFFICIAL_SCENES, else a seeded OFFICIAL_SCENES of them (the same for every row), in order."""
+    import numpy as np
+
+    by_file: dict[str, list[int]] = {}
+    for i, scene in enumerate(scenes):
+        by_file.setdefault(scene.meta.scene_id.rpartition("/")[0], []).append(i)
+    rng = np.random.default_rng(0)
+    keep = []
+    for name in sorted(by_file):
+        idx = by_file[name]
+        keep += idx if len(idx) <= OFFICIAL_SCENES else rng.choice(idx, OFFICIAL_SCENES, replace=False).tolist()
+    return [scenes[i] for i in sorted(keep)]
+
+
 def official(row: dict):
-    """The official evaluator's figures for a row's model ({"scenes", "ade", "fde", "col_i", "col_ii"},
-    as trajnetpp_official.score_folder gives them), or None without trajnetplusplustools."""
+    """The official evaluator's figures for a row's model on ``official_scenes`` ({"scenes", "ade",
+    "fde", "col_i", "col_ii"} as trajnetpp_official.score_folder gives them, and "ours": our ADE and
+    FDE of the same scenes), or None without trajnetplusplustools."""
     import trajnetpp_official
 
     try:
@@ -79,19 +101,27 @@ def official(row: dict):
     from socialpose_core.datasets import parse_data_spec
     from socialpose_core.datasets.trajnetpp_writer import write_evaluator_files
     from socialpose_core.engine.checkpoint import Checkpoint, resolve_checkpoint_path
-    from socialpose_core.engine.evaluate import predict_batches
+    from socialpose_core.engine.evaluate import evaluate, predict_batches
     from socialpose_core.engine.run import load_data
     from socialpose_core.engine.trainer import split_scenes
+    from socialpose_core.metrics import primary_ade, primary_fde
 
     run = Path(row["run"])
     config, model = Checkpoint(resolve_checkpoint_path(run / "baseline")).build_model()
-    scenes = split_scenes(config, load_data(config.data, config.data_options))["test"]
+    scenes = official_scenes(split_scenes(config, load_data(config.data, config.data_options))["test"])
     split = Path(parse_data_spec(config.data)[1])
-    out = run / "official" / "predictions"
-    summary = write_evaluator_files(predict_batches(model, config, scenes), out, reference=split, split="test")
-    if summary["partial"] or summary["skipped"]:
-        raise RuntimeError(f"{run}: the test recordings were not predicted whole: {summary}")
-    return trajnetpp_official.score_folder(split / "test", out, config.obs_len, config.pred_len)
+    out, truth = run / "official" / "predictions", run / "official" / "truth"
+    summary = write_evaluator_files(predict_batches(model, config, scenes), out, reference=split, split="test",
+                                    truth_dir=truth)
+    if summary["skipped"]:
+        raise RuntimeError(f"{run}: the test recordings were not predicted: {summary['skipped']}")
+    truth.mkdir(parents=True, exist_ok=True)
+    for path in summary["files"]:  # a recording predicted whole is scored against its own file
+        if path.name not in summary["partial"]:
+            (truth / path.name).unlink(missing_ok=True)
+            (truth / path.name).symlink_to((split / "test" / path.name).resolve())
+    ours = evaluate(model, config, scenes, {"ade": primary_ade, "fde": primary_fde})["overall"]
+    return {**trajnetpp_official.score_folder(truth, out, config.obs_len, config.pred_len), "ours": ours}
 
 
 def collect(rows: dict) -> dict:
@@ -141,8 +171,11 @@ def official_text(figures: list[dict]) -> str:
         return None if None in values else sum(values) / len(values)
 
     col_i = mean("col_i")
-    return (f"{mean('ade'):.2f} / {mean('fde'):.2f}, Col-I {'–' if col_i is None else f'{100 * col_i:.1f}'} %, "
-            f"Col-II {100 * mean('col_ii'):.1f} % ({len(figures)} seeds)")
+    ours = [f["ours"] for f in figures if "ours" in f]
+    ours_text = (f" (ours {sum(o['ade'] for o in ours) / len(ours):.2f} / {sum(o['fde'] for o in ours) / len(ours):.2f})"
+                 if len(ours) == len(figures) else "")
+    return (f"{mean('ade'):.2f} / {mean('fde'):.2f}{ours_text}, Col-I {'–' if col_i is None else f'{100 * col_i:.1f}'} %, "
+            f"Col-II {100 * mean('col_ii'):.1f} %; {figures[0]['scenes']} scenes, {len(figures)} seeds")
 
 
 def stops(rows: dict) -> list[str]:
@@ -170,8 +203,10 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "constant velocity), 'yes' where its whole interval is below 0, 'worse' where it is above, else 'no'. "
         "Official evaluator: the model's predictions of the test recordings written as Trajnet++'s evaluator reads "
         "them (`socialpose predict --format trajnetpp`'s writer) and scored with trajnetplusplustools as it scores "
-        "them (benchmarks/trajnetpp_official.py): ADE / FDE of the most likely mode, Col-I and Col-II, means over "
-        "the seeds.", "",
+        "them (benchmarks/trajnetpp_official.py): ADE / FDE of the most likely mode (in brackets our ADE / FDE of "
+        "the same scenes), Col-I and Col-II, means over the seeds. The evaluator's reader grows with the square "
+        f"of a file's overlapping scenes, so it scores at most {OFFICIAL_SCENES} scenes of each test recording (a "
+        "seeded subset, the same for every row; the other columns score every test scene).", "",
     ]
     todo = [f"{b}/seed{s}" for s in seeds for b in BACKBONES]
     missing = [k for k in todo if k not in rows.rows]

@@ -330,9 +330,10 @@ def test_categorisation_agrees_with_trajnetplusplustools():
     assert total == 77 and same / total >= 0.95 and same_sub / both_interacting >= 0.95
 
 
-def test_the_trajnetpp_table_scores_a_row_with_the_official_tools_as_ours(tmp_path):
-    """benchmarks/trajnetpp_real.py's official column: the row's model predicts the whole test
-    recordings into evaluator files, scored as the evaluator scores them, equal to our metrics."""
+def test_the_trajnetpp_table_scores_a_row_with_the_official_tools_as_ours(tmp_path, monkeypatch):
+    """benchmarks/trajnetpp_real.py's official column: the row's model predicts the test recordings
+    into evaluator files, scored as the evaluator scores them, equal to our metrics; a recording
+    over OFFICIAL_SCENES is scored on a seeded subset against its ground truth alone."""
     _tools()
     import trajnetpp_real
     from rows import measure_model
@@ -340,11 +341,20 @@ def test_the_trajnetpp_table_scores_a_row_with_the_official_tools_as_ours(tmp_pa
     rng = np.random.default_rng(4)
     _write(tmp_path / "split" / "train" / "a.ndjson", _gt_rows(range(40), rng))
     _write(tmp_path / "split" / "test" / "b.ndjson", _gt_rows(range(9), rng, start=50))
+    _write(tmp_path / "split" / "test" / "c.ndjson", _gt_rows(range(4), rng, start=80))
     row = measure_model("vanilla_lstm", "none", f"trajnetpp:{tmp_path / 'split'}", {"val_fraction": "0.2"}, "smoke",
                         0, tmp_path / "runs", name="lstm", metrics=("ade", "fde", "col_ii"))
     official = trajnetpp_real.official(row)
-    assert official["scenes"] == row["test_scenes"] == 9
+    assert official["scenes"] == row["test_scenes"] == 13
     assert official["ade"] == pytest.approx(row["ade"], abs=1e-5) and official["ade"] > 0.01
     assert official["fde"] == pytest.approx(row["fde"], abs=1e-5)
     assert official["col_ii"] == pytest.approx(row["col_ii"], abs=1e-9)
-    assert trajnetpp_real.official_text([official]).startswith(f"{official['ade']:.2f} / {official['fde']:.2f}")
+    assert official["ours"]["ade"] == pytest.approx(row["ade"], abs=1e-9)
+    assert trajnetpp_real.official_text([official]).startswith(f"{official['ade']:.2f} / {official['fde']:.2f} (ours")
+
+    monkeypatch.setattr(trajnetpp_real, "OFFICIAL_SCENES", 5)
+    subset = trajnetpp_real.official(row)
+    assert subset["scenes"] == 5 + 4
+    assert (Path(row["run"]) / "official" / "truth" / "c.ndjson").is_symlink()
+    assert subset["ade"] == pytest.approx(subset["ours"]["ade"], abs=1e-5) != pytest.approx(official["ade"], abs=1e-9)
+    assert subset["fde"] == pytest.approx(subset["ours"]["fde"], abs=1e-5)
