@@ -19,7 +19,8 @@ from socialpose_core.cli_support import runtime, user_errors
 
 EPISODES_PER_CROWD = 5  # trials drawn from each recorded crowd (different egos and start times)
 EXTRA_ROWS = ("cv", "oracle")
-OUTCOMES = "outcomes"  # under --out: each method's outcomes, so a killed run resumes per method
+OUTCOMES = "outcomes"  # under --out: each method's outcomes, so a killed run resumes
+CHUNK_EPISODES = 200  # episodes simulated in one batch and stored together: a killed run resumes per chunk
 
 
 def load_source(source: str, count: int, seed: int = 1000):
@@ -134,12 +135,14 @@ def run_navigation(checkpoint=None, baseline_checkpoint=None, episodes: int = 30
     for label, method in methods.items():
         key = _run_key(source, episodes, seed, nav, forces, label, method)
         runs[label] = _stored_outcomes(out, label, key, trials)
-        if runs[label] is None:
-            runs[label] = simulate(crowds, trials, nav, forces, predictor=None if method in (None, "oracle") else method,
-                                   oracle=method == "oracle")
+        if runs[label]:
+            say(f"{label}: the outcomes of {len(runs[label])} episodes from an earlier run of these episodes "
+                f"({out / OUTCOMES})")
+        while len(runs[label]) < len(trials):
+            chunk = trials[len(runs[label]):len(runs[label]) + CHUNK_EPISODES]
+            runs[label] += simulate(crowds, chunk, nav, forces, predictor=None if method in (None, "oracle") else method,
+                                    oracle=method == "oracle")
             _store_outcomes(out, label, key, runs[label])
-        else:
-            say(f"{label}: the outcomes of an earlier run of these episodes ({out / OUTCOMES})")
         s = summarise(runs[label])
         say(f"{label}: success {s['success_rate'] * 100:.1f} %, collisions {s['collision_rate'] * 100:.1f} %, "
             f"timeouts {s['timeout_rate'] * 100:.1f} %")
@@ -184,7 +187,7 @@ def _run_key(source, episodes, seed, nav, forces, label, method) -> str:
     from socialpose_core.engine.code_digest import source_digest, training_code_digest
 
     h = hashlib.sha256(json.dumps([source, episodes, seed, attrs.asdict(nav), attrs.asdict(forces), label,
-                                   source_digest([__package__])], sort_keys=True, default=str).encode())
+                                   CHUNK_EPISODES, source_digest([__package__])], sort_keys=True, default=str).encode())
     if method not in (None, "oracle"):
         h.update(json.dumps([training_code_digest(method.config.backbone), method.config.to_dict()],
                             sort_keys=True, default=str).encode())
@@ -198,7 +201,7 @@ def _outcomes_path(out: Path, label: str) -> Path:
 
 
 def _store_outcomes(out: Path, label: str, key: str, outcomes) -> None:
-    """One method's outcomes, written atomically as it finishes: a killed run keeps the methods done."""
+    """One method's outcomes so far, written atomically after each chunk: a killed run keeps them."""
     import os
 
     path = _outcomes_path(out, label)
@@ -210,8 +213,9 @@ def _store_outcomes(out: Path, label: str, key: str, outcomes) -> None:
     os.replace(tmp, path)
 
 
-def _stored_outcomes(out: Path, label: str, key: str, trials):
-    """The stored outcomes of ``label`` when they were simulated for the same ``key`` and trials, else None."""
+def _stored_outcomes(out: Path, label: str, key: str, trials) -> list:
+    """The stored outcomes of ``label``'s first trials when they were simulated for the same ``key``
+    and trials, else []."""
     import numpy as np
 
     from socialpose_navigation.simulation import Outcome
@@ -220,10 +224,10 @@ def _stored_outcomes(out: Path, label: str, key: str, trials):
     try:
         stored = json.loads(path.read_text())
     except (OSError, ValueError):
-        return None
+        return []
     rows = stored.get("outcomes") if isinstance(stored, dict) and stored.get("key") == key else None
-    if not isinstance(rows, list) or [r.get("trial") for r in rows] != [t.trial_id for t in trials]:
-        return None
+    if not isinstance(rows, list) or [r.get("trial") for r in rows] != [t.trial_id for t in trials[:len(rows)]]:
+        return []
     return [Outcome(trial, r["result"], r["time_s"], r["min_distance_m"], np.asarray(r["path"], float))
             for trial, r in zip(trials, rows)]
 

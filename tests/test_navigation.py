@@ -248,3 +248,35 @@ def test_an_episode_is_animated(tmp_path):
     path = write_gif(short, tmp_path / "episode.gif", title="hand-made")
     with Image.open(path) as im:
         assert im.n_frames == 6
+
+
+def test_a_killed_run_resumes_at_its_last_stored_chunk(tmp_path, monkeypatch):
+    from socialpose_navigation import command, simulation
+
+    monkeypatch.setattr(command, "CHUNK_EPISODES", 2)
+    calls, kill_at = [], [3]
+    real = simulation.simulate
+
+    class Killed(Exception):
+        pass
+
+    def killed_at_the_third_chunk(crowds, trials, *args, **kwargs):
+        calls.append(len(trials))
+        if len(calls) in kill_at:
+            raise Killed
+        return real(crowds, trials, *args, **kwargs)
+
+    monkeypatch.setattr(simulation, "simulate", killed_at_the_third_chunk)
+    cv = {"w/ cv": constant_velocity_predictor()}
+    with pytest.raises(Killed):
+        command.run_navigation(episodes=5, gif=0, out=tmp_path, predictors=cv, say=lambda *_: None)
+    assert calls == [2, 2, 1]  # the first method's two chunks stored, its third interrupted
+    calls.clear()
+    kill_at.clear()
+    said = []
+    resumed = command.run_navigation(episodes=5, gif=0, out=tmp_path, predictors=cv, say=said.append)
+    assert calls == [1, 2, 2, 1]  # the first method's last chunk again, then the second's three
+    assert any("outcomes of 4 episodes from an earlier run" in line for line in said)
+    monkeypatch.setattr(simulation, "simulate", real)
+    whole = command.run_navigation(episodes=5, gif=0, out=tmp_path / "whole", predictors=cv, say=lambda *_: None)
+    assert resumed["outcomes"] == whole["outcomes"]
