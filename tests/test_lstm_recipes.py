@@ -193,8 +193,42 @@ def test_the_loss_is_trajnetpps_l2_of_the_primarys_displacements():
 @pytest.mark.parametrize("name", FAMILY)
 def test_every_backbone_of_the_family_drops_neighbours_never_within_6_m(name):
     cls = get_manager().backbone(name)
-    assert cls().neighbour_rule() == NeighbourRule(within_m=6.0)
-    assert cls(neighbours_within_m=None).neighbour_rule() == NeighbourRule()
+    options = {"objective": "all"} if name == "vanilla_lstm" else {}  # primary: below
+    assert cls(**options).neighbour_rule() == NeighbourRule(within_m=6.0)
+    assert cls(neighbours_within_m=None, **options).neighbour_rule() == NeighbourRule()
+
+
+@pytest.mark.parametrize("pose", ["none", "3d"])
+def test_vanilla_trains_on_the_primary_alone_with_the_same_loss_and_gradients(pose):
+    """No interaction and the loss on the primary: the neighbours within 6 m change nothing the
+    optimiser sees, so training drops them all; prediction still predicts every agent."""
+    from socialpose_plugin_lstm.vanilla import PRIMARY_ALONE_IN_TRAINING
+
+    model, config = build("vanilla_lstm", pose)
+    batch = make_batch(config, random_scenes(8, seed=6))
+    model.train()
+
+    def step(rule):
+        model.backbone.neighbour_rule = lambda: rule
+        model.zero_grad()
+        prediction = model(batch)
+        loss = model.backbone.loss(prediction, batch)
+        loss.backward()
+        return prediction, loss.detach(), [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    near, near_loss, near_grads = step(NeighbourRule(within_m=6.0))
+    alone, alone_loss, alone_grads = step(PRIMARY_ALONE_IN_TRAINING)
+    assert near.pred_valid[:, 1:].any() and alone.pred_valid[:, 0].all() and not alone.pred_valid[:, 1:].any()
+    torch.testing.assert_close(alone.traj[:, 0], near.traj[:, 0], atol=1e-6, rtol=0)
+    torch.testing.assert_close(alone_loss, near_loss)
+    assert len(alone_grads) == len(near_grads) and all(g.abs().sum() > 0 for g in alone_grads)
+    for a, b in zip(alone_grads, near_grads):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
+    del model.backbone.neighbour_rule
+    assert model.backbone.neighbour_rule() is PRIMARY_ALONE_IN_TRAINING
+    model.eval()
+    with torch.no_grad():
+        assert torch.equal(model(batch).pred_valid, batch.agent_valid & batch.obs_valid[:, :, -1])
 
 
 @pytest.mark.parametrize("name", FAMILY)

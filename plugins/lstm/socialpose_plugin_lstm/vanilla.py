@@ -44,8 +44,10 @@ class VanillaConfig:
     objective: "primary", the loss on the primary's future alone (lstm/trainer.py:262-263); "all":
         every predicted agent.
     neighbours_within_m: 6.0, Trajnet++'s drop_distant r (lstm/lstm.py:16-22, applied by
-        lstm/trainer.py:109 to training scenes); None keeps every agent. (No interaction: only
-        the cost changes.)
+        lstm/trainer.py:109 to training scenes); None keeps every agent. It applies with the
+        objective "all". With "primary" training sees the primary alone: without interaction a
+        neighbour changes neither the primary's prediction nor that loss, so the model is the
+        same and only the cost changes (prediction keeps every agent, as the reference does).
     """
 
     embedding: int = 64
@@ -101,6 +103,11 @@ TRAJNETPP_LSTM_SCHEDULE = TrainDefaults(lr=1e-3, lr_step=10, lr_gamma=0.1, batch
                                         weight_decay=1e-4, grad_clip=None)
 
 
+# Training on the primary alone: a neighbour closer than a micrometre (a duplicated track) is kept,
+# which costs a little and changes nothing, there being no interaction.
+PRIMARY_ALONE_IN_TRAINING = NeighbourRule(within_m=1e-6)
+
+
 class VanillaLSTM(Backbone):
     name = "vanilla_lstm"
     kind = "staged"
@@ -121,6 +128,8 @@ class VanillaLSTM(Backbone):
         return DisplacementDecoder(widths.interaction, self.config.embedding, self.config.hidden, encoder)
 
     def neighbour_rule(self) -> NeighbourRule:
+        if self.config.objective == "primary":
+            return PRIMARY_ALONE_IN_TRAINING
         return NeighbourRule(within_m=self.config.neighbours_within_m)
 
     def loss_weight(self, prediction, batch):
