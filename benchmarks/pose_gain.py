@@ -162,6 +162,12 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "then turn at a set distance from the start mark), so a camera placed from the first position may tell "
         "the model where the turn comes. Both 2D variants are compared with the same trajectory-only model (the "
         "camera changes only the 2D pose).", "",
+        "Which backbone is best on Bandai is the paper's Human3.6M question, not its JTA one: both hold one walker "
+        "a scene and no interaction. The paper's claim that pose makes AutoBots the best is made on JTA's crowds; "
+        "in its own Human3.6M column (ADE/FDE, one prediction) EqMotion + pose (0.48 / 0.79) and Vanilla-LSTM + "
+        "pose (0.52 / 0.84) come before AutoBots + pose (0.53 / 0.74) in ADE, and the paper puts EqMotion ahead on "
+        "small data. ADE here is AutoBots' most likely of its K = 6 joint modes (the best of them, min ADE, is in "
+        "each run's metrics.json).", "",
     ]
     todo = [key for key, *_ in plan(budget, seeds, known=None)]
     missing = [key for key in todo if key not in rows.rows]

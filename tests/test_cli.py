@@ -62,8 +62,8 @@ def _one_error_line(out, message):
 
 
 def test_run_then_evaluate_reproduces_metrics_exactly(tmp_path):
-    # the run through the real entry point (as a user types it, its second process included); the
-    # commands that read it back in this process
+    # the run through the real entry point (as a user types it; at smoke both models train in its
+    # one process, side_training.MIN_STEPS); the commands that read it back in this process
     out = socialpose("run", "--budget", "smoke", "--pose", "3d", "--out", str(tmp_path), "--name", "r", *SMOKE_DATA)
     assert out.returncode == 0, out.stderr
     assert "trajectory only" in out.stdout and "+ 3D pose" in out.stdout and "gain" in out.stdout

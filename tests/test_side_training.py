@@ -6,10 +6,13 @@ import json
 import pytest
 from inprocess_cli import socialpose
 
+import torch
+
 from socialpose_core.engine import side_training
+from socialpose_core.engine.checkpoint import save_checkpoint
 from socialpose_core.engine.config import TrainConfig
 from socialpose_core.engine.run import compare
-from socialpose_core.engine.side_training import LOG, SideTraining, start_side_training
+from socialpose_core.engine.side_training import LOG, SideTraining, start_side_training, worth_a_process
 from socialpose_core.engine.trainer import TrainingError
 
 OPTIONS = dict(pose="3d", budget="smoke", data_options={"train": "24", "val": "8", "test": "8"}, checkpoint_every=2)
@@ -31,6 +34,7 @@ def serial(tmp_path_factory):
 @pytest.mark.slow
 def test_socialpose_run_trains_side_by_side_the_models_of_one_after_the_other(tmp_path, serial, monkeypatch):
     monkeypatch.setattr(side_training, "available_cores", lambda: 2)
+    monkeypatch.setattr(side_training, "MIN_STEPS", 0)  # the smoke budget's 6 steps would not repay a process
     args = ["run", "--budget", "smoke", "--pose", "3d", "--checkpoint-every", "2", "--out", str(tmp_path)]
     args += [f"--data-opt={k}={v}" for k, v in OPTIONS["data_options"].items()]
     side = socialpose(*args, "--name", "side")
@@ -79,3 +83,20 @@ def test_one_process_where_a_second_cannot_help(tmp_path, monkeypatch):
     assert not (tmp_path / "baseline").exists()
     monkeypatch.setattr(side_training, "available_cores", lambda: 1)
     assert start_side_training(None, None, configs, tmp_path) is None
+
+
+def test_a_second_process_only_for_a_training_that_repays_its_start(tmp_path, monkeypatch):
+    monkeypatch.setattr(side_training, "available_cores", lambda: 2)
+    smoke = {"baseline": TrainConfig(backbone="vanilla_lstm", max_steps=6),
+             "pose": TrainConfig(backbone="vanilla_lstm", pose="3d", max_steps=6)}
+    assert start_side_training(None, None, smoke, tmp_path) is None
+    assert not (tmp_path / "baseline").exists()
+    long = TrainConfig(backbone="vanilla_lstm", max_steps=side_training.MIN_STEPS)
+    assert worth_a_process(long, tmp_path / "new") and worth_a_process(TrainConfig(backbone="vanilla_lstm"), tmp_path)
+    for name, stopped_by in (("running", None), ("finished", "patience")):
+        save_checkpoint(tmp_path / name / "checkpoints" / "last-00000300.safetensors", torch.nn.Linear(1, 1), {},
+                        {"step": 300, "stopped_by": stopped_by})
+    assert worth_a_process(long, tmp_path / "running")  # a resumed run with steps left
+    assert not worth_a_process(long, tmp_path / "finished")  # resuming it only loads its best checkpoint
+    (tmp_path / "finished" / "checkpoints" / "last-00000400.safetensors").write_bytes(b"torn")
+    assert worth_a_process(long, tmp_path / "finished")  # an unreadable newest file: the training decides

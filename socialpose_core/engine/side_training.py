@@ -37,18 +37,40 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+# A second process first spends a few seconds starting (Python, torch and its optimiser's imports,
+# the data): a model capped below this many steps trains in less time than that (the smoke budget).
+MIN_STEPS = 100
+
+
+def worth_a_process(config, out_dir: Path) -> bool:
+    """Whether training ``config`` into ``out_dir`` beside the other model repays the second
+    process's start: not for a model capped below MIN_STEPS, nor for one whose newest checkpoint
+    says it has finished (resuming it only loads its best checkpoint)."""
+    from socialpose_core.engine.checkpoint import Checkpoint, CheckpointError, rolling_paths
+
+    if config.max_steps is not None and config.max_steps < MIN_STEPS:
+        return False
+    newest = rolling_paths(Path(out_dir) / "checkpoints")[:1]
+    try:
+        return not (newest and Checkpoint(newest[0]).train_state.get("stopped_by"))
+    except CheckpointError:  # the training in this process reports it
+        return True
+
+
 def start_side_training(parallel: Optional[bool], dist, configs: dict, folder: Path, progress=None):
     """A SideTraining of ``configs["baseline"]`` when the comparison trains two models on the CPU in
-    one process and ``parallel`` allows it (None: when this process may use two or more cores), with
-    torch's threads shared out between the two processes; else None."""
+    one process and ``parallel`` allows it (None: when this process may use two or more cores and the
+    baseline's training repays a second process, ``worth_a_process``), with torch's threads shared
+    out between the two processes; else None."""
     import torch
 
     from socialpose_core.engine import device as devices
 
     runtime = devices.current()
     cores = available_cores()
-    wanted = cores >= 2 if parallel is None else parallel
-    if not wanted or set(configs) != {"baseline", "pose"} or dist is not None or runtime.on_cuda:
+    if parallel is False or set(configs) != {"baseline", "pose"} or dist is not None or runtime.on_cuda:
+        return None
+    if parallel is None and not (cores >= 2 and worth_a_process(configs["baseline"], folder / "baseline")):
         return None
     threads = max(1, min(torch.get_num_threads(), cores // 2))
     return SideTraining(configs["baseline"], folder / "baseline", threads, runtime.precision,
