@@ -38,7 +38,11 @@ PUBLISHED = {
     "social_gan": ("S-GAN best of 20", 0.58, 1.18),
     "trajectory_transformer": ("Transformer TF", 0.54, 1.17),
 }
-METRICS = ("ade_all", "fde_all", "min_ade_all", "min_fde_all")
+# The primary's errors: every pedestrian fully seen over a window is the primary of one scene, so their
+# mean over scenes is Social-GAN's mean over the pedestrians of every window (its loader keeps only those
+# seen over all 20 frames). The *_all metrics also count the neighbours seen at the last observed step
+# with a known future, partially observed ones included, which the published protocol never scores.
+METRICS = ("ade", "fde", "min_ade", "min_fde")
 BLOCK_FRAMES = 800  # bootstrap blocks: 80 steps (32 s) of a recording, four windows' length
 DEFAULT_BUDGET = "converge"
 DEFAULT_SEEDS = "0,1,2"
@@ -56,8 +60,8 @@ def measure(backbone, scene, budget, seed, root, row_minutes):
 
 def collect(rows: dict) -> dict:
     """{(backbone, scene): {seed: row}}; a row of the single-seed format before seeds (key
-    backbone/scene, its ade/fde already the best of K for K > 1 modes) reads as seed 0, one group,
-    where that cell has no row of the seeded format."""
+    backbone/scene, its ade/fde already the best of K for K > 1 modes, over every agent with a known
+    future: ``*_all``) reads as seed 0, one group, where that cell has no row of the seeded format."""
     out: dict = {}
     for key, r in rows.items():
         parts = key.split("/")
@@ -98,7 +102,7 @@ def table(rows: dict) -> list[str]:
         seeds = "/".join(str(len(by_scene.get(s, {}))) for s in SCENES)
         kinds = [("", "most likely")] + ([("min_", f"best of {modes}")] if modes > 1 else [])
         for prefix, label in kinds:
-            ade, fde = f"{prefix}ade_all", f"{prefix}fde_all"
+            ade, fde = f"{prefix}ade", f"{prefix}fde"
             cells = [f"{cell(by_scene[s], ade)} / {cell(by_scene[s], fde)}" if s in by_scene else "–" for s in SCENES]
             pub = PUBLISHED.get(backbone)
             published = f"{pub[0]}: {pub[1]:.2f} / {pub[2]:.2f}" if pub and (modes == 1 or prefix) else "–"
@@ -127,17 +131,19 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py --budget {budget} --seeds "
         f"{','.join(map(str, seeds))} --minutes 60 --row-minutes 120` (one row per trained model, resumed "
         f"where it stopped; `--report-only` rewrites this file from benchmarks/results/eth_ucy-{budget}.json).", "",
-        f"Budget `{budget}`; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over all agents of all test "
-        "scenes, each cell the mean over the seeds (seeds column: how many are measured per left-out scene); "
+        f"Budget `{budget}`; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over every pedestrian fully seen "
+        "over a window of a test recording (the published protocol), each cell the mean over the seeds (seeds column: how many are measured per left-out scene); "
         "models with K > 1 modes on two lines, their most likely mode and each agent's best of K (the "
         "published protocol). Averages: the mean of the five scenes with its 95 % bootstrap interval "
         f"(1000 resamples of blocks of {BLOCK_FRAMES} frames, {BLOCK_FRAMES // 25} s, of each test recording, "
         "and of the seeds; each scene resampled on its own; benchmarks/stats.py). Data: ../shared/data/eth-ucy "
         "(as redistributed by the Social-GAN authors).", "",
         "Each window of a recording gives one scene per pedestrian fully seen over it (its primary), with the "
-        "others seen at its last observed step; a scene's ADE is the mean over all its agents with a known "
-        "future and the table averages the scenes, so a window counts once per fully seen pedestrian, as the "
-        "published figures count every agent of every window.", "",
+        "others seen at its last observed step as its neighbours; a scene's ADE is its primary's, and the "
+        "table averages the scenes, so each fully seen pedestrian of each window counts once, as in "
+        "Social-GAN's loader, which keeps only the pedestrians seen over all 20 frames. Neighbours seen only "
+        "in part are inputs, never scored (their errors, `ade_all` in socialpose's metrics, are not the "
+        "published protocol: a model trained on fully seen primaries predicts them from a partial history).", "",
     ]
     todo = [f"{b}/{s}/seed{seed}" for seed in seeds for b in BACKBONES for s in SCENES]
     missing = [k for k in todo if k not in rows.rows]
