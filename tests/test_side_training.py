@@ -50,6 +50,12 @@ def test_socialpose_run_trains_side_by_side_the_models_of_one_after_the_other(tm
         assert {label: written[label]["overall"] for label in ("baseline", "pose")} == _overall(serial), name
 
 
+def test_two_processes_train_the_models_of_one_after_the_other(tmp_path, serial):
+    side = compare("vanilla_lstm", root=tmp_path, name="side", parallel=True, say=_quiet, **OPTIONS)
+    assert side.side_by_side and "step 6/6" in (tmp_path / "side" / "baseline" / LOG).read_text()
+    assert _overall(side) == _overall(serial)
+
+
 @pytest.mark.slow
 def test_a_killed_side_by_side_run_resumes_to_the_same_models(tmp_path, serial):
 
