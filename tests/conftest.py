@@ -7,9 +7,9 @@ multi-threaded torch spin (the suite's parallelism is pytest-xdist's processes, 
 of CPU seconds (the GPU check's CPU dry run, the two-rank trainings, a SIGKILL and resume, the two
 models side by side against one after the other, the template plugin's run, speed.py). Each has a
 cheaper sibling in the default run where one exists (test_side_training trains the two models in
-two processes through the Python API; test_engine interrupts and resumes a training in-process). Skipped unless ``--slow`` is
-given or a ``-m`` expression chooses; CI (.ci/run) runs ``-m slow`` after the default run, and so
-every test.
+two processes through the Python API; test_engine interrupts and resumes a training in-process).
+Skipped unless ``--slow`` is given or a ``-m`` expression chooses; CI (.ci/run) runs ``-m slow``
+after the default run, and so every test.
 """
 
 import pytest

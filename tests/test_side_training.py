@@ -4,9 +4,8 @@ the same models as one after the other, resumable after a kill, a failing second
 import json
 
 import pytest
-from inprocess_cli import socialpose
-
 import torch
+from inprocess_cli import socialpose
 
 from socialpose_core.engine import side_training
 from socialpose_core.engine.checkpoint import save_checkpoint
