@@ -131,8 +131,9 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/eth_ucy.py --budget {budget} --seeds "
         f"{','.join(map(str, seeds))} --minutes 60 --row-minutes 120` (one row per trained model, resumed "
         f"where it stopped; `--report-only` rewrites this file from benchmarks/results/eth_ucy-{budget}.json).", "",
-        f"Budget `{budget}`; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over every pedestrian fully seen "
-        "over a window of a test recording (the published protocol), each cell the mean over the seeds (seeds column: how many are measured per left-out scene); "
+        f"Budget `{budget}`; observe 8, predict 12 at 2.5 fps; ADE/FDE in metres over every pedestrian fully "
+        "seen over a window of a test recording (the published protocol), each cell the mean over the seeds "
+        "(seeds column: how many are measured per left-out scene); "
         "models with K > 1 modes on two lines, their most likely mode and each agent's best of K (the "
         "published protocol). Averages: the mean of the five scenes with its 95 % bootstrap interval "
         f"(1000 resamples of blocks of {BLOCK_FRAMES} frames, {BLOCK_FRAMES // 25} s, of each test recording, "
