@@ -129,3 +129,42 @@ def test_predictor_takes_a_device(tmp_path):
     if not torch.cuda.is_available():
         with pytest.raises(devices.DeviceError, match="no CUDA device"):
             Predictor.from_checkpoint(result.best_path, device="cuda")
+
+
+def test_commands_flush_denormals_before_torchs_threads_start():
+    """A fresh process: a denormal is kept until the runtime is entered, read as zero inside it,
+    also by torch's intra-op threads (started inside it) in a 2-thread matmul, and kept again by
+    the caller's own arithmetic after it."""
+    import subprocess
+    import sys
+
+    code = """
+import numpy as np, torch
+torch.set_num_threads(2)
+tiny = torch.from_numpy(np.full((512, 256), 1e-39, np.float32))
+smallest = 5e-324
+kept = bool((tiny[0, :4] * 1.0 != 0).all()) and smallest * 1.0 != 0  # a few elements: no thread starts
+from socialpose_core.engine import device as devices
+with devices.use(devices.make_runtime("cpu", "32")):
+    product = tiny @ torch.ones(256, 64)
+    inside = bool((tiny[0, :4] * 1.0 == 0).all()) and smallest * 1.0 == 0
+print(kept, inside, float(product.abs().max()), smallest * 1.0 != 0)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.split() == ["True", "True", "0.0", "True"]
+
+
+def test_training_flushes_denormals_for_python_callers(tmp_path, monkeypatch):
+    import contextlib
+
+    entered = []
+
+    @contextlib.contextmanager
+    def recording():
+        entered.append(True)
+        yield
+
+    monkeypatch.setattr(devices, "denormals_flushed", recording)
+    _train(devices.Runtime(torch.device("cpu"), "32"), tmp_path=tmp_path)
+    assert entered == [True, True]  # the runtime's block and train's own
+    assert 5e-324 * 1.0 != 0  # the caller's arithmetic keeps its denormals

@@ -89,8 +89,10 @@ def test_the_vectorised_model_is_trajnetpps_step_by_step_loop(name, training):
     with torch.no_grad():
         ours = model(batch).traj[:, :, 0]
         expected = trajnetpp_rollout(model, batch, teacher=training and name != "vanilla_lstm")
-    # vanilla: no teacher forcing needed, the primary's rows are the same either way
-    rows = slice(0, 1) if training and name == "vanilla_lstm" else slice(None)
+    # vanilla: no teacher forcing needed, the primary's rows are the same either way; directional:
+    # the neighbours' rows do not step in training (their positions are forced, the grid reads no state)
+    primary_alone = name == "vanilla_lstm" or getattr(model.decoder, "primary_alone", False)
+    rows = slice(0, 1) if training and primary_alone else slice(None)
     torch.testing.assert_close(ours[:, rows], expected[:, rows], atol=2e-5, rtol=0)
 
 
@@ -229,6 +231,60 @@ def test_vanilla_trains_on_the_primary_alone_with_the_same_loss_and_gradients(po
     model.eval()
     with torch.no_grad():
         assert torch.equal(model(batch).pred_valid, batch.agent_valid & batch.obs_valid[:, :, -1])
+
+
+@pytest.mark.parametrize("pose", ["none", "3d"])
+def test_directional_trains_the_primarys_rows_alone_with_the_same_loss_and_gradients(pose):
+    """Its grid reads positions, velocities and pose, no hidden state, and the neighbours are
+    teacher-forced: only the primaries' LSTM rows step in training, and the optimiser sees the same
+    loss and gradients as when every row steps; prediction still steps every agent."""
+    model, config = build("directional_lstm", pose)
+    assert model.sequence_encoder.primary_alone and model.decoder.primary_alone
+    batch = make_batch(config, random_scenes(8, seed=3, max_agents=5))
+    model.train()
+
+    def step(alone: bool):
+        model.sequence_encoder.primary_alone = model.decoder.primary_alone = alone
+        model.zero_grad()
+        prediction = model(batch)
+        loss = model.backbone.loss(prediction, batch)
+        loss.backward()
+        return prediction, loss.detach(), [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    every, every_loss, every_grads = step(False)
+    alone, alone_loss, alone_grads = step(True)
+    assert not torch.allclose(alone.traj[:, 1:], every.traj[:, 1:])  # the neighbours' rows did not step
+    torch.testing.assert_close(alone.traj[:, 0], every.traj[:, 0], atol=1e-6, rtol=0)
+    torch.testing.assert_close(alone_loss, every_loss)
+    assert len(alone_grads) == len(every_grads) and all(g.abs().sum() > 0 for g in alone_grads)
+    for a, b in zip(alone_grads, every_grads):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
+    model.eval()
+    with torch.no_grad():
+        predicted = model(batch).traj
+        model.sequence_encoder.primary_alone = model.decoder.primary_alone = False
+        torch.testing.assert_close(model(batch).traj, predicted, atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["social_lstm", "dir_social_lstm", "social_gan", "directional_gan"])
+def test_backbones_whose_neighbours_matter_step_every_row(name):
+    """A grid of hidden states (social, dir-social) reads the neighbours' states; the GANs' losses
+    and discriminators read every agent: nobody's rows are skipped."""
+    model, _ = build(name, "none")
+    assert not getattr(model.sequence_encoder, "primary_alone", False)
+    assert not getattr(model.decoder, "primary_alone", False)
+
+
+def test_stepping_the_primary_alone_is_refused_where_the_pooling_reads_hidden_states():
+    from socialpose_plugin_lstm.grid_pooling import GridPooling
+    from socialpose_plugin_lstm.recurrent import PooledDecoder, PooledEncoder
+
+    social = GridPooling("social", hidden=8, d_pose=0, out_dim=8)
+    with pytest.raises(ValueError, match="hidden states"):
+        PooledEncoder(social, 8, 8, 8, primary_alone=True)
+    directional = GridPooling("directional", hidden=8, d_pose=0, out_dim=8)
+    with pytest.raises(ValueError, match="teacher-forced"):
+        PooledDecoder(directional, 8, 8, 8, teacher_forcing=False, primary_alone=True)
 
 
 @pytest.mark.parametrize("name", FAMILY)

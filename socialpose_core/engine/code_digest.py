@@ -2,9 +2,9 @@
 
 A cache keyed by the config alone would hand back a model trained by older code. The digest
 covers the source files of the engine, the batch and feature contracts, the pose encoder, the
-losses and metrics, the skeletons, the training-time pose corruption, the plugin packages that
-build models (the ``build_model`` hook: the adapters) and the package of the backbone itself;
-not the engine modules that only write down what a run did (``NOT_TRAINING``), so that a new line
+losses and metrics, the skeletons, the training-time pose corruption, the neighbour selection, the
+plugin packages that build models (the ``build_model`` hook: the adapters) and the package of the
+backbone itself; not the engine modules that only write down what a run did (``NOT_TRAINING``), so that a new line
 in a report does not make every trained model and shipped weight stale.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 TRAINING_MODULES = (
     "socialpose_core.engine", "socialpose_core.batch", "socialpose_core.features", "socialpose_core.modules",
     "socialpose_core.backbone", "socialpose_core.pose_encoder", "socialpose_core.losses", "socialpose_core.metrics",
-    "socialpose_core.skeletons", "socialpose_core.pose_corruption",
+    "socialpose_core.skeletons", "socialpose_core.pose_corruption", "socialpose_core.neighbours",
 )
 
 

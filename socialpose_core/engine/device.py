@@ -111,6 +111,34 @@ def make_runtime(device: Optional[str] = "auto", precision: Optional[str] = "32"
 _CURRENT = [Runtime()]
 
 
+@contextlib.contextmanager
+def denormals_flushed():
+    """Inside the block, the CPU reads and writes float denormals (float32 magnitudes below 1.2e-38)
+    as zero; after it, as before.
+
+    An x86 core computes on a denormal about 100x slower than on a normal float, and AutoBots'
+    backward meets many (docs/backbones_attention.md, "Cost on Bandai"). A denormal is below
+    anything a loss of ours can feel: flushing changes results as little as another CPU's rounding
+    does. The mode belongs to each thread and threads inherit it when created, so the commands
+    enter it (``use``) before torch's intra-op threads exist; ``train`` enters it again for Python
+    callers, where it reaches the threads started inside it (those keep it: they run torch's
+    kernels only). The calling thread's mode is restored, so a caller's own arithmetic after the
+    block keeps IEEE denormals.
+    """
+    before = _flushing()
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(before)
+
+
+def _flushing() -> bool:
+    """Whether this thread flushes denormals now (the smallest double then reads as zero)."""
+    smallest = float.fromhex("0x0.0000000000001p-1022")
+    return smallest * 1.0 == 0.0
+
+
 def current() -> Runtime:
     """The runtime the engine computes with (the CPU at float32 unless ``use`` set another)."""
     return _CURRENT[-1]
@@ -123,7 +151,8 @@ def use(runtime: Runtime):
     try:
         if runtime.on_cuda:
             torch.cuda.set_device(runtime.device)
-        yield runtime
+        with denormals_flushed():
+            yield runtime
     finally:
         _CURRENT.pop()
 

@@ -184,8 +184,8 @@ def main(argv: list[str]) -> int:
         job = json.loads(job_path.read_text())
         torch.set_num_threads(job["threads"])
         config = TrainConfig.from_dict(job["config"])
-        scenes = split_scenes(config, load_data(config.data, config.data_options))
-        with devices.use(devices.make_runtime("cpu", job["precision"])):
+        with devices.use(devices.make_runtime("cpu", job["precision"])):  # before any torch thread starts
+            scenes = split_scenes(config, load_data(config.data, config.data_options))
             train(config, scenes, job_path.parent, resume=True, progress=_printer())
     except Exception as error:  # the parent reports the last line
         import traceback

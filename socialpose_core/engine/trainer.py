@@ -290,7 +290,13 @@ def train(config: TrainConfig, scenes: dict[str, list], out_dir, resume: bool = 
     ``progress(step, total, logs)`` is called after every step when given. It stops at the first of
     the step cap, the epochs, ``config.patience`` validations without a better val ADE and
     ``config.max_seconds`` of wall-clock time measured by ``clock`` (default ``time.monotonic``).
+    It computes with denormals flushed (``device.denormals_flushed``).
     """
+    with devices.denormals_flushed():
+        return _train(config, scenes, out_dir, resume, progress, clock)
+
+
+def _train(config: TrainConfig, scenes: dict[str, list], out_dir, resume, progress, clock) -> TrainResult:
     from socialpose_core.engine.evaluate import per_scene_metrics
 
     dist = distributed.current()

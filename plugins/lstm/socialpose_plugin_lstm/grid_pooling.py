@@ -23,6 +23,8 @@ keeps both and does not depend on the agents' order.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -32,10 +34,12 @@ EMBEDDING_ARCHS = ("one_layer", "two_layer")
 
 
 class GridPooling(nn.Module):
-    """``forward(states, pos, vel, present) -> [B, N, out_dim]``, the per-step pooling of a recurrence.
+    """``forward(states, pos, vel, present, queries=None) -> [B, Q, out_dim]``, the per-step pooling
+    of a recurrence.
 
     states [B, N, hidden + d_pose] (``[h ⊕ p]``), pos [B, N, 2] positions (metres), vel [B, N, 2]
-    the step's displacements, present [B, N] bool (agents taking part in this step).
+    the step's displacements, present [B, N] bool (agents taking part in this step). The grids are
+    those of the first ``queries`` agents of each scene (Q; default all N), each over all N.
     """
 
     def __init__(self, kind: str, hidden: int, d_pose: int, out_dim: int, n: int = 12, cell_side: float = 0.6,
@@ -61,44 +65,49 @@ class GridPooling(nn.Module):
         else:  # Trajnet++'s two_layer (its Social-LSTM reference: n 16, 1024 -> 256)
             self.embedding = nn.Sequential(nn.Linear(in_dim, layer_dim), nn.ReLU(), nn.Linear(layer_dim, out_dim), nn.ReLU())
 
-    def cells(self, pos: torch.Tensor, present: torch.Tensor):
-        """Where neighbour j lands in agent i's grid: flat cell index [B, N, N] (x-major, as
-        Trajnet++) and whether the pair counts [B, N, N] (both present, j ≠ i, j inside the grid)."""
+    def cells(self, pos: torch.Tensor, present: torch.Tensor, queries: int):
+        """Where neighbour j lands in agent i's grid (i < ``queries``): flat cell index [B, Q, N]
+        (x-major, as Trajnet++) and whether the pair counts [B, Q, N] (both present, j ≠ i, j
+        inside the grid)."""
         n_agents = pos.shape[1]
-        rel = pos[:, None, :, :] - pos[:, :, None, :]  # [B, i, j, 2]: j relative to i
+        rel = pos[:, None, :, :] - pos[:, :queries, None, :]  # [B, i, j, 2]: j relative to i
         ij = torch.floor(rel / self.cell_side + self.n / 2)
         inside = ((ij >= 0) & (ij < self.n)).all(dim=-1)
-        others = ~torch.eye(n_agents, dtype=torch.bool, device=pos.device)
-        ok = present[:, :, None] & present[:, None, :] & others & inside
+        others = ~torch.eye(queries, n_agents, dtype=torch.bool, device=pos.device)
+        ok = present[:, :queries, None] & present[:, None, :] & others & inside
         ij = ij.clamp(0, self.n - 1).long()
         return ij[..., 0] * self.n + ij[..., 1], ok
 
-    def pair_values(self, states: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
-        """[B, N, N, C]: what neighbour j writes into agent i's grid."""
+    def pair_values(self, states: torch.Tensor, vel: torch.Tensor, queries: int) -> torch.Tensor:
+        """[B, Q, N, C]: what neighbour j writes into agent i's grid."""
         b, n_agents = vel.shape[:2]
         parts = []
         if self.directional:
-            parts.append(vel[:, None, :, :] - vel[:, :, None, :])  # j's velocity relative to i's
+            parts.append(vel[:, None, :, :] - vel[:, :queries, None, :])  # j's velocity relative to i's
         if self.hidden_dim_encoding is not None:
             source = states if self.reads_hidden else states[..., self.hidden:]
-            parts.append(self.hidden_dim_encoding(source)[:, None].expand(b, n_agents, n_agents, -1))
+            parts.append(self.hidden_dim_encoding(source)[:, None].expand(b, queries, n_agents, -1))
         return torch.cat(parts, dim=-1)
 
-    def grid(self, states: torch.Tensor, pos: torch.Tensor, vel: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-        """[B, N, C, n, n]: every agent's grid (channel-major, as Trajnet++'s occupancy tensor)."""
+    def grid(self, states: torch.Tensor, pos: torch.Tensor, vel: torch.Tensor, present: torch.Tensor,
+             queries: Optional[int] = None) -> torch.Tensor:
+        """[B, Q, C, n, n]: the first ``queries`` agents' grids (channel-major, as Trajnet++'s
+        occupancy tensor)."""
         b, n_agents = pos.shape[:2]
-        index, ok = self.cells(pos, present)
-        values = self.pair_values(states, vel) * ok[..., None]
-        grid = values.new_zeros(b, n_agents, self.n * self.n, self.channels)
+        queries = n_agents if queries is None else queries
+        index, ok = self.cells(pos, present, queries)
+        values = self.pair_values(states, vel, queries) * ok[..., None]
+        grid = values.new_zeros(b, queries, self.n * self.n, self.channels)
         grid = grid.scatter_add(2, index[..., None].expand(-1, -1, -1, self.channels), values)
-        return grid.transpose(2, 3).reshape(b, n_agents, self.channels, self.n, self.n)
+        return grid.transpose(2, 3).reshape(b, queries, self.channels, self.n, self.n)
 
-    def forward(self, states, pos, vel, present):
+    def forward(self, states, pos, vel, present, queries: Optional[int] = None):
+        queries = pos.shape[1] if queries is None else queries
         first = self.embedding[0]
         # a hooked first layer (tracing, profiling, the adapter's warm start) must see its input
         if not self.sparse or first._forward_pre_hooks or first._forward_hooks:
-            return self.embedding(self.dense_input(states, pos, vel, present))
-        return self.embedding[1:](self.embed_sparse(states, pos, vel, present))
+            return self.embedding(self.dense_input(states, pos, vel, present, queries))
+        return self.embedding[1:](self.embed_sparse(states, pos, vel, present, queries))
 
     # The grid is sparse: agent i's n·n·C cells hold C values per neighbour inside its grid, and
     # most of a crowd's agents are outside it. The first layer of the embedding,
@@ -109,18 +118,20 @@ class GridPooling(nn.Module):
     # the tests and benchmarks compare against.
     sparse = True
 
-    def dense_input(self, states, pos, vel, present):
-        """The dense embedding input [B, N, C·n·n (+ d_pose)]: the flattened grid (⊕ own pose)."""
-        grid = self.grid(states, pos, vel, present).flatten(2)  # [B, N, C·n·n]
+    def dense_input(self, states, pos, vel, present, queries: Optional[int] = None):
+        """The dense embedding input [B, Q, C·n·n (+ d_pose)]: the flattened grid (⊕ own pose)."""
+        queries = pos.shape[1] if queries is None else queries
+        grid = self.grid(states, pos, vel, present, queries).flatten(2)  # [B, Q, C·n·n]
         if self.own_pose:
-            grid = torch.cat([grid, states[..., self.hidden:]], dim=-1)
+            grid = torch.cat([grid, states[:, :queries, self.hidden:]], dim=-1)
         return grid
 
-    def embed_sparse(self, states, pos, vel, present):
-        """``embedding[0](dense_input(...))`` without the dense grid: [B, N, first layer width]."""
+    def embed_sparse(self, states, pos, vel, present, queries: Optional[int] = None):
+        """``embedding[0](dense_input(...))`` without the dense grid: [B, Q, first layer width]."""
         first = self.embedding[0]
         b, n_agents = pos.shape[:2]
-        index, ok = self.cells(pos, present)  # [B, N, N]
+        queries = n_agents if queries is None else queries
+        index, ok = self.cells(pos, present, queries)  # [B, Q, N]
         scene, i, j = ok.nonzero(as_tuple=True)  # the counted pairs, grouped by agent (row-major)
         row_i, row_j = scene * n_agents + i, scene * n_agents + j
         parts = []
@@ -134,14 +145,14 @@ class GridPooling(nn.Module):
         cells = self.n * self.n
         channel = torch.arange(self.channels, device=pos.device) * cells  # channel-major columns
         columns = (index[scene, i, j][:, None] + channel).reshape(-1)
-        per_agent = torch.bincount(row_i, minlength=b * n_agents) * self.channels
+        per_agent = torch.bincount(scene * queries + i, minlength=b * queries) * self.channels
         offsets = torch.cumsum(per_agent, 0) - per_agent  # an agent with no counted pair: an empty bag, 0
         grid_dim = cells * self.channels
         table, own = self._weights(first.weight, grid_dim)
         out = F.embedding_bag(columns, table, offsets, per_sample_weights=values.reshape(-1).to(table.dtype), mode="sum")  # bf16 under autocast
-        out = out.view(b, n_agents, -1) + first.bias
+        out = out.view(b, queries, -1) + first.bias
         if self.own_pose:
-            out = out + states[..., self.hidden:] @ own
+            out = out + states[:, :queries, self.hidden:] @ own
         return out
 
     def __getstate__(self):

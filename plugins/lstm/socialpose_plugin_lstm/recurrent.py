@@ -99,24 +99,35 @@ class InputEmbedding(nn.Module):
         return torch.cat([x, x.new_zeros(*x.shape[:-1], self.TAGS)], dim=-1)
 
 
-def lstm_step(lstm, embedding, pooling, h, c, pos, prev, present, pose=None, extra=None, detach_pooled=False):
+def lstm_step(lstm, embedding, pooling, h, c, pos, prev, present, pose=None, extra=None, detach_pooled=False,
+              primary_alone=False):
     """One masked step over [B, N] agents (A = B·N rows): pos, prev [A, 2]; present [B, N] bool.
 
     ``pose`` [A, d_pose] joins the states the pooling reads; ``extra`` [A, e] joins the LSTM's input.
+    With ``primary_alone`` only each scene's primary (agent 0) steps, its pooling still over every
+    agent; the others keep their state (see ``PooledEncoder``).
     """
     b, n = present.shape
+    q = 1 if primary_alone else n  # the leading agents of each scene that step
+    lead = (lambda x: x) if q == n else (lambda x: x.reshape(b, n, -1)[:, :q].reshape(b * q, -1))  # noqa: E731
     vel = pos - prev
-    parts = [embedding(vel)]
+    parts = [embedding(lead(vel))]
     if pooling is not None:
         hp = h.detach() if detach_pooled else h
         states = hp if pose is None else torch.cat([hp, pose], dim=-1)
-        pooled = pooling(states.reshape(b, n, -1), pos.reshape(b, n, 2), vel.reshape(b, n, 2), present)
-        parts.append(pooled.reshape(b * n, -1))
+        pooled = pooling(states.reshape(b, n, -1), pos.reshape(b, n, 2), vel.reshape(b, n, 2), present,
+                         **({"queries": q} if primary_alone else {}))
+        parts.append(pooled.reshape(b * q, -1))
     if extra is not None:
-        parts.append(extra)
-    h2, c2 = lstm(torch.cat(parts, dim=-1), (h, c))
-    m = present.reshape(-1, 1)
-    return torch.where(m, h2, h), torch.where(m, c2, c)
+        parts.append(lead(extra))
+    h_in, c_in = lead(h), lead(c)
+    h2, c2 = lstm(torch.cat(parts, dim=-1), (h_in, c_in))
+    m = present[:, :q].reshape(-1, 1)
+    h2, c2 = torch.where(m, h2, h_in), torch.where(m, c2, c_in)
+    if q == n:
+        return h2, c2
+    put = lambda new, old: torch.cat([new.reshape(b, q, -1), old.reshape(b, n, -1)[:, q:]], dim=1).reshape(b * n, -1)  # noqa: E731
+    return put(h2, h), put(c2, c)
 
 
 class PooledEncoder(nn.Module):
@@ -124,14 +135,22 @@ class PooledEncoder(nn.Module):
 
     ``pooling=None`` (``pooled=0``) is the vanilla LSTM's encoder: the same class without pooling
     (trainer.py:469-494 builds ``LSTM(pool=None)`` for ``--type vanilla``).
+
+    ``primary_alone``: in training, only the primaries' rows step (the others keep zero states).
+    Exact where nothing the primary's loss reads depends on a neighbour's state: the loss covers the
+    primary alone, the decoder teacher-forces the neighbours with their true positions, and the
+    pooling reads positions, velocities and pose, no hidden state (the directional grid). A crowd's
+    step then costs one LSTM row a scene, not one an agent.
     """
 
-    def __init__(self, pooling, embedding: int, hidden: int, pooled: int, detach_pooled: bool = False):
+    def __init__(self, pooling, embedding: int, hidden: int, pooled: int, detach_pooled: bool = False,
+                 primary_alone: bool = False):
         super().__init__()
         if (pooling is None) != (pooled == 0):
             raise ValueError(f"{type(self).__name__}: a pooling module needs its width and no pooling none (got {pooled})")
+        check_primary_alone(pooling, primary_alone)
         shared(self, "pooling", pooling)
-        self.hidden, self.detach_pooled = hidden, detach_pooled
+        self.hidden, self.detach_pooled, self.primary_alone = hidden, detach_pooled, primary_alone
         self.input_embedding = InputEmbedding(embedding)
         self.lstm = nn.LSTMCell(embedding + pooled, hidden)
 
@@ -140,13 +159,22 @@ class PooledEncoder(nn.Module):
         h = pos.new_zeros(batch.A, self.hidden)
         c = torch.zeros_like(h)
         steps = [h]
+        alone = self.primary_alone and self.training
         for t in range(1, batch.obs_len):
             present = valid[:, :, t] & valid[:, :, t - 1]  # a displacement is known
             p = None if pose is None or self.pooling is None else pose.per_step[:, t]
             h, c = lstm_step(self.lstm, self.input_embedding, self.pooling, h, c, batch.flat(pos[:, :, t]),
-                             batch.flat(pos[:, :, t - 1]), present, p, detach_pooled=self.detach_pooled)
+                             batch.flat(pos[:, :, t - 1]), present, p, detach_pooled=self.detach_pooled,
+                             primary_alone=alone)
             steps.append(h)
         return RecurrentFeatures(per_step=torch.stack(steps, dim=1), mask=batch.flat(batch.obs_valid), final=h, cell=c)
+
+
+def check_primary_alone(pooling, primary_alone: bool) -> None:
+    """Stepping the primaries alone is exact only for a pooling that reads no hidden state."""
+    if primary_alone and getattr(pooling, "reads_hidden", True):
+        raise ValueError(f"primary_alone: the pooling {type(pooling).__name__} reads the neighbours' hidden states, "
+                         "so they must step too")
 
 
 def share_embedding(decoder: nn.Module, encoder: Optional[nn.Module], embedding: int) -> None:
@@ -266,11 +294,15 @@ class PooledDecoder(nn.Module):
     """RecurrentFeatures -> Prediction (one mode): Trajnet++'s decoder loop with the shared pooling."""
 
     def __init__(self, pooling, embedding: int, hidden: int, pooled: int, gaussian: bool = False,
-                 detach_pooled: bool = False, teacher_forcing: bool = True, encoder: Optional[nn.Module] = None):
+                 detach_pooled: bool = False, teacher_forcing: bool = True, encoder: Optional[nn.Module] = None,
+                 primary_alone: bool = False):
         super().__init__()
+        if primary_alone and not teacher_forcing:
+            raise ValueError("primary_alone: the neighbours must be teacher-forced (their own steps are skipped)")
+        check_primary_alone(pooling, primary_alone)
         shared(self, "pooling", pooling)
         share_embedding(self, encoder, embedding)
-        self.detach_pooled, self.teacher_forcing = detach_pooled, teacher_forcing
+        self.detach_pooled, self.teacher_forcing, self.primary_alone = detach_pooled, teacher_forcing, primary_alone
         self.lstm = nn.LSTMCell(embedding + pooled, hidden)
         self.hidden2normal = DisplacementHead(hidden, gaussian)
 
@@ -282,12 +314,15 @@ class PooledDecoder(nn.Module):
         p = None if pose is None else pose.final
         state = {"h": h, "c": c}
 
+        teacher = Teacher.neighbours(batch) if self.training and self.teacher_forcing else None
+        alone = self.primary_alone and teacher is not None  # the neighbours' rows keep the encoder's state
+
         def step(pos, prev, present):
             state["h"], state["c"] = lstm_step(self.lstm, self.input_embedding, self.pooling, state["h"], state["c"],
-                                               pos, prev, present, p, detach_pooled=self.detach_pooled)
+                                               pos, prev, present, p, detach_pooled=self.detach_pooled,
+                                               primary_alone=alone)
             return state["h"]
 
-        teacher = Teacher.neighbours(batch) if self.training and self.teacher_forcing else None
         head = self.hidden2normal
         traj, scale, corr = decode_steps(step, head, head(h), encoder_prev(features.per_step[:, -2], head, batch),
                                          batch.flat(batch.last_obs), valid, batch.pred_len, teacher)

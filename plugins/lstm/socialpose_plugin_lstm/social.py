@@ -97,16 +97,22 @@ class GridLSTM(Backbone):
         return GridPooling(self.pooling, widths.traj, widths.pose, widths.pooling_out, n=c.n, cell_side=c.cell_side,
                            latent=c.latent, embedding_arch=c.embedding_arch, layer_dim=c.layer_dim, own_pose=c.own_pose)
 
+    def primary_alone(self, interaction) -> bool:
+        """Train the primaries' rows alone (recurrent.py ``PooledEncoder``): exact for the primary's
+        loss with teacher-forced neighbours and a grid of no hidden state (the directional one)."""
+        return self.config.objective == "primary" and not getattr(interaction, "reads_hidden", True)
+
     def build_sequence_encoder(self, widths, interaction=None):
         c = self.config
-        self._encoder = PooledEncoder(interaction, c.embedding, c.hidden, widths.pooling_out, detach_pooled=c.detach_pooled)
+        self._encoder = PooledEncoder(interaction, c.embedding, c.hidden, widths.pooling_out, detach_pooled=c.detach_pooled,
+                                      primary_alone=self.primary_alone(interaction))
         return self._encoder
 
     def build_decoder(self, widths, interaction=None):
         c = self.config
         return PooledDecoder(interaction, c.embedding, c.hidden, widths.pooling_out, gaussian=c.loss == "nll",
                              detach_pooled=c.detach_pooled, teacher_forcing=c.objective == "primary",
-                             encoder=self.__dict__.pop("_encoder", None))
+                             encoder=self.__dict__.pop("_encoder", None), primary_alone=self.primary_alone(interaction))
 
     def neighbour_rule(self) -> NeighbourRule:
         return NeighbourRule(within_m=self.config.neighbours_within_m)
