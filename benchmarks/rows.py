@@ -220,6 +220,34 @@ def machine_text(row: dict) -> str:
     return f"{where}, torch threads {'unrecorded' if threads is None else threads}"
 
 
+# Training flushes float denormals from this commit on (docs/training.md, "Denormals").
+DENORMALS_FLUSHED_SINCE = "fdf788f90f4ca9cbe409ece700b69e9b7205ac32"
+
+
+def flushed_denormals(row: dict) -> bool | None:
+    """Whether ``row``'s training ran with denormals flushed (None: untrained, or its commit unknown)."""
+    sha = row.get("commit")
+    if not row.get("steps") or not sha or sha == "unrecorded":
+        return None
+    try:
+        done = subprocess.run(["git", "-C", str(REPO), "merge-base", "--is-ancestor", DENORMALS_FLUSHED_SINCE, sha],
+                              capture_output=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {0: True, 1: False}.get(done.returncode)
+
+
+def denormals_text(rows: dict[str, dict]) -> list[str]:
+    """A line where some rows trained before the denormal flush and some after."""
+    flushed = {key: flushed_denormals(row) for key, row in rows.items()}
+    before = sorted(k for k, f in flushed.items() if f is False)
+    if not before or True not in flushed.values():
+        return []
+    return [f"Trained before training flushed float denormals (`{DENORMALS_FLUSHED_SINCE[:10]}`, docs/training.md, "
+            f"\"Denormals\"): {', '.join(before)}; the other trained rows after. The flush changes values below "
+            "1.2e-38 only, as another CPU's rounding does, so the rows are compared as rows of two machines are.", ""]
+
+
 def provenance(rows: dict[str, dict]) -> list[str]:
     """Which commit(s) and machine(s) ``rows`` were measured on, saying so when there are several."""
     lines = []
@@ -237,6 +265,7 @@ def provenance(rows: dict[str, dict]) -> list[str]:
     if any("machine_from" in r for r in rows.values()):
         lines += ["The machine (and, where a row lacks it, the thread count) of a row stored before rows recorded "
                   "them is the one its report named at the commit that stored it.", ""]
+    lines += denormals_text(rows)
     return lines[:-1]
 
 
