@@ -60,8 +60,9 @@ def measure(backbone, scene, budget, seed, root, row_minutes):
 
 def collect(rows: dict) -> dict:
     """{(backbone, scene): {seed: row}}; a row of the single-seed format before seeds (key
-    backbone/scene, its ade/fde already the best of K for K > 1 modes, over every agent with a known
-    future: ``*_all``) reads as seed 0, one group, where that cell has no row of the seeded format."""
+    backbone/scene, its ade/fde already the best of K for K > 1 modes) reads as seed 0, one group,
+    where that cell has no row of the seeded format. Those rows scored every agent with a known
+    future, not the primaries: all are stale, shown in the stale table with that reason."""
     out: dict = {}
     for key, r in rows.items():
         parts = key.split("/")
@@ -72,7 +73,7 @@ def collect(rows: dict) -> dict:
         parts = key.split("/")
         if len(parts) == 2 and "ade" in r and tuple(parts) not in seeded:
             n, prefix = r.get("test_scenes", 1), "min_" if r.get("modes", 1) > 1 else ""
-            groups = {f"{prefix}{m}_all": {"all": [r[m] * n, n]} for m in ("ade", "fde")}
+            groups = {f"{prefix}{m}": {"all": [r[m] * n, n]} for m in ("ade", "fde")}
             out.setdefault(tuple(parts), {})[0] = {**r, "groups": groups}
     return out
 
