@@ -209,3 +209,17 @@ def test_a_pooling_that_has_trained_can_be_deep_copied():
     twin = copy.deepcopy(pool)
     with torch.no_grad():
         torch.testing.assert_close(twin(states, pos, vel, present), pool(states, pos, vel, present))
+
+
+@pytest.mark.parametrize("kind", ["directional", "dir_social"])
+@pytest.mark.parametrize("sparse", [True, False])
+def test_the_first_agents_grids_alone_are_those_of_every_agents_pooling(kind, sparse, monkeypatch):
+    monkeypatch.setattr(GridPooling, "sparse", sparse)
+    torch.manual_seed(0)
+    pool = GridPooling(kind, hidden=4, d_pose=3, out_dim=8, n=6, cell_side=0.6, latent=2)
+    pos, vel = torch.rand(3, 5, 2) * 2.0, torch.randn(3, 5, 2) * 0.3
+    present = torch.rand(3, 5) > 0.2
+    states = torch.randn(3, 5, 7)
+    every = pool(states, pos, vel, present)
+    torch.testing.assert_close(pool(states, pos, vel, present, queries=2), every[:, :2])
+    torch.testing.assert_close(pool(states, pos, vel, present, queries=1), every[:, :1])
