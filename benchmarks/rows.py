@@ -35,7 +35,7 @@ SHARED_DATA = HERE.parents[1] / "shared" / "data"
 CODE = (":(top)socialpose_core", ":(top)plugins", ":(top)adapters", ":(top,glob)benchmarks/*.py")
 # a row's fields that say where and when it was measured, not what (ignored when its history is compared)
 PROVENANCE = ("commit", "dirty", "machine", "threads", "stale", "commit_from", "recovered_from", "machine_from",
-              "threads_from")
+              "threads_from", "denormals_flushed")
 
 
 class Rows:
@@ -176,7 +176,7 @@ def measured_on() -> dict:
 
     status = git("status", "--porcelain", "--", *CODE)
     return {"commit": head(), "dirty": None if status is None else sorted(line[3:] for line in status.splitlines()),
-            "threads": torch.get_num_threads(),
+            "threads": torch.get_num_threads(), "denormals_flushed": True,
             "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "torch": torch.__version__,
                         "python": platform.python_version(),
                         "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}}
@@ -220,21 +220,14 @@ def machine_text(row: dict) -> str:
     return f"{where}, torch threads {'unrecorded' if threads is None else threads}"
 
 
-# Training flushes float denormals from this commit on (docs/training.md, "Denormals").
+# Training flushes float denormals from this commit on (docs/training.md, "Denormals"); rows record
+# it (``measured_on``), and the rows of before are those without the mark.
 DENORMALS_FLUSHED_SINCE = "fdf788f90f4ca9cbe409ece700b69e9b7205ac32"
 
 
 def flushed_denormals(row: dict) -> bool | None:
-    """Whether ``row``'s training ran with denormals flushed (None: untrained, or its commit unknown)."""
-    sha = row.get("commit")
-    if not row.get("steps") or not sha or sha == "unrecorded":
-        return None
-    try:
-        done = subprocess.run(["git", "-C", str(REPO), "merge-base", "--is-ancestor", DENORMALS_FLUSHED_SINCE, sha],
-                              capture_output=True, timeout=30)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return {0: True, 1: False}.get(done.returncode)
+    """Whether ``row``'s training ran with denormals flushed (None: a row that trained nothing)."""
+    return bool(row.get("denormals_flushed")) if row.get("steps") else None
 
 
 def denormals_text(rows: dict[str, dict]) -> list[str]:

@@ -70,18 +70,16 @@ def test_a_report_from_rows_of_two_commits_says_so_and_names_their_rows(results_
     assert one.startswith(f"Measured on: commit `{second[:10]}` (code as committed) (every row).")
 
 
-def test_a_report_names_the_trained_rows_of_before_the_denormal_flush(results_here, monkeypatch):
-    rows.Rows("t").add("old", {"ade": 1.0, "steps": 10})
-    (results_here / "socialpose_core" / "model.py").write_text("x = 2\n")
-    monkeypatch.setattr(rows, "DENORMALS_FLUSHED_SINCE", commit(results_here, "flush"))
+def test_a_report_names_the_trained_rows_of_before_the_denormal_flush(results_here):
     table = rows.Rows("t")
     table.add("new", {"ade": 2.0, "steps": 10})
     table.add("untrained", {"ade": 3.0, "steps": 0})
-    text = "\n".join(rows.provenance(table.rows))
+    assert table.rows["new"]["denormals_flushed"] is True  # rows record it from now on
+    assert "denormals" not in "\n".join(rows.provenance(table.rows))
+    old = {k: v for k, v in table.rows["new"].items() if k != "denormals_flushed"}  # a row of before
+    text = "\n".join(rows.provenance({**table.rows, "old": old}))
     assert "Trained before training flushed float denormals" in text and "): old; the other" in text
     assert "untrained" not in text.split("Trained before")[1]
-    only_after = {k: table.rows[k] for k in ("new", "untrained")}
-    assert "denormals" not in "\n".join(rows.provenance(only_after))
 
 
 def test_stale_rows_are_reported_apart_with_reason_and_commit(results_here):
