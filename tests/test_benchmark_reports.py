@@ -21,6 +21,7 @@ REPORTS = {  # report: the command that rewrites it from benchmarks/results/
     "navigation.md": ["navigation.py", "--report-only"],
     "warm_start.md": ["warm_start.py", "--report-only"],
     "parity.md": ["parity.py", "--report-only"],
+    "denormals.md": ["denormals.py", "--report-only"],
 }
 
 
