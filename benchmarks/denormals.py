@@ -24,6 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from rows import Rows, report  # noqa: E402
+from speed import train_step  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 TABLE = "denormals"
@@ -46,23 +47,14 @@ def measure(pose: str, rounds: int, steps: int) -> dict:
     start = copy.deepcopy(model.state_dict())
     size = config.batch_size
     batches = [make_batch(config, scenes[i * size:(i + 1) * size]) for i in range(rounds * steps)]
-    params = [p for p in model.parameters() if p.requires_grad]
-    model.train()
 
     def one_round(flush: bool, chunk: list) -> float:
         torch.set_flush_denormal(flush)
         model.load_state_dict(start)
         optimizers, _ = make_optimizers(model, config)
         began = time.perf_counter()
-        for batch in chunk:
-            loss = model.backbone.loss(model(batch), batch)
-            for o in optimizers:
-                o.zero_grad(set_to_none=True)
-            loss.backward()
-            if config.grad_clip:
-                torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
-            for o in optimizers:
-                o.step()
+        for step, batch in enumerate(chunk):
+            train_step(model, optimizers, config, batch, step)
         return (time.perf_counter() - began) / len(chunk)
 
     times = {False: [], True: []}
