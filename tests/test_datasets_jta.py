@@ -6,6 +6,7 @@ self_occluded]; frames from 1 at 30 fps; 3D in metres in camera coordinates (x r
 z forward); 2D pixels with K = [[1158, 0, 960], [0, 1158, 540], [0, 0, 1]].
 """
 
+import itertools
 import json
 
 import numpy as np
@@ -51,15 +52,18 @@ def people(num_frames, seed):
 
 def write_sequence(path, seed=0, num_frames=300, tilt=lambda f: 20.0, drop=None):
     xy = people(num_frames, seed)
-    rows = []
-    for f in range(num_frames):
-        R, c = camera(tilt(f))
-        for p in range(xy.shape[0]):
-            for j, off in BODY.items():
-                w = np.array([xy[p, f, 0] + off[0], xy[p, f, 1] + off[1], HIP_HEIGHT + off[2]])
-                cam = R @ (w - c)
-                uv = K @ cam
-                rows.append([f + 1, p + 10, j, uv[0] / uv[2], uv[1] / uv[2], *cam.tolist(), int(j == 6), 0])
+    offsets = np.array(list(BODY.values()))  # [J, 3]
+    rotations, centres = zip(*(camera(tilt(f)) for f in range(num_frames)))
+    R, c = np.stack(rotations), np.stack(centres)  # [F, 3, 3], [F, 3]
+    world = np.empty((num_frames, xy.shape[0], len(BODY), 3))
+    world[..., :2] = xy.transpose(1, 0, 2)[:, :, None, :] + offsets[:, :2]
+    world[..., 2] = HIP_HEIGHT + offsets[:, 2]
+    cam = np.einsum("fab,fpjb->fpja", R, world - c[:, None, None, :])
+    uv = cam @ K.T
+    pixels = (uv[..., :2] / uv[..., 2:]).reshape(-1, 2).tolist()
+    cam = cam.reshape(-1, 3).tolist()
+    order = itertools.product(range(num_frames), range(xy.shape[0]), BODY)
+    rows = [[f + 1, p + 10, j, *pixels[i], *cam[i], int(j == 6), 0] for i, (f, p, j) in enumerate(order)]
     if drop is not None:
         rows = [r for r in rows if not drop(r)]
     path.parent.mkdir(parents=True, exist_ok=True)

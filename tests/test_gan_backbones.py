@@ -69,7 +69,7 @@ def test_training_step_lowers_the_variety_loss_on_a_tiny_problem(name):
             return model.backbone.loss(_generate(model, batch, 2, 0), batch).item()
 
     before = variety()
-    for step in range(25):
+    for step in range(6):  # enough: on this problem the loss is under a fifth of its start by step 6
         logs = training_step(model, config, batch, step, lr=3e-3)
     assert set(logs) == {"loss", "variety", "adversarial", "discriminator"}
     assert all(isinstance(v, float) for v in logs.values())

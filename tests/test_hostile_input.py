@@ -9,10 +9,12 @@ raise DataError / SceneError (naming the file, line or field).
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import math
 import os
 import re
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -107,12 +109,22 @@ def fuzz_file(root: Path, target: Path, ops, spec: str, options=None):
     load_or_clear_error(spec, options)
 
 
+_TEMPLATES: dict = {}  # make -> (a folder of its valid files, the file to mutate relative to it)
+
+
 @contextlib.contextmanager
 def _fresh(make):
-    """A temporary folder holding the valid files ``make(root)`` writes: (root, the file to mutate)."""
+    """A temporary folder holding the valid files ``make(root)`` writes: (root, the file to mutate).
+    ``make`` runs once per session; each example gets a copy (writing the files is slower than a load)."""
+    if make not in _TEMPLATES:
+        template = Path(tempfile.mkdtemp(prefix="hostile-template-"))
+        atexit.register(shutil.rmtree, template, True)
+        _TEMPLATES[make] = template, make(template).relative_to(template)
+    template, target = _TEMPLATES[make]
     with tempfile.TemporaryDirectory(prefix="hostile-") as folder:
-        root = Path(folder)
-        yield root, make(root)
+        root = Path(folder) / "data"
+        shutil.copytree(template, root)
+        yield root, root / target
 
 
 # -- the readers --------------------------------------------------------------------------------

@@ -67,17 +67,32 @@ def _run(args, path_extra, env_extra=None):
                           timeout=300)
 
 
-def test_an_entry_point_that_fails_to_import_is_listed_with_its_error(tmp_path):
-    path = _fake_distribution(tmp_path, "raise ImportError('needs a missing library')\n")
-    out = _run(["plugins"], path)
+@pytest.fixture(scope="module")
+def listed(tmp_path_factory):
+    """`socialpose plugins` once (it imports every backbone, torch included) with the applications'
+    entry points installed beside a third-party plugin whose import fails."""
+    folder = dist_info_folder(_fake_distribution(tmp_path_factory.mktemp("installed"),
+                                                 "raise ImportError('needs a missing library')\n"))
+    return folder, _run(["plugins"], folder)
+
+
+@pytest.fixture(scope="module")
+def listed_disabled(listed):
+    folder, _ = listed
+    off = {"SOCIALPOSE_DISABLE_PLUGINS": "lstm,experiments,navigation"}
+    return folder, off, _run(["plugins"], folder, off)
+
+
+def test_an_entry_point_that_fails_to_import_is_listed_with_its_error(listed):
+    _, out = listed
     assert out.returncode == 0, out.stderr
     assert "fake  (socialpose-plugin-fake 0.3.0)" in out.stdout
     assert "error: ImportError: needs a missing library" in out.stdout
     assert "vanilla_lstm" in out.stdout
 
 
-def test_disabled_plugins_are_not_loaded(tmp_path):
-    out = _run(["plugins"], tmp_path, {"SOCIALPOSE_DISABLE_PLUGINS": "lstm"})
+def test_disabled_plugins_are_not_loaded(listed_disabled):
+    _, _, out = listed_disabled
     assert "vanilla_lstm" not in out.stdout and "constant_velocity" in out.stdout
 
 
@@ -93,16 +108,15 @@ def _listing(text: str) -> dict[str, list[str]]:
     return blocks
 
 
-def test_the_applications_come_in_through_their_entry_points_like_any_plugin(tmp_path):
+def test_the_applications_come_in_through_their_entry_points_like_any_plugin(listed):
     assert declared_entry_points()["experiments"] == "socialpose_experiments.plugin"
     assert declared_entry_points()["navigation"] == "socialpose_navigation.plugin"
-    folder = dist_info_folder(tmp_path)
-    listed = _run(["plugins"], folder)
-    assert listed.returncode == 0, listed.stderr
-    blocks = _listing(listed.stdout)
+    folder, out = listed
+    assert out.returncode == 0, out.stderr
+    blocks = _listing(out.stdout)
     for name, command in (("experiments", "experiment"), ("navigation", "navigate")):
         assert blocks[name][0].startswith("(socialpose ")
-        assert f"commands: {command}" in blocks[name] and "hooks: register_commands" in blocks[name], listed.stdout
+        assert f"commands: {command}" in blocks[name] and "hooks: register_commands" in blocks[name], out.stdout
     assert not any(line.startswith("commands:") for line in blocks["core"])
     for args, served in ((["experiment", "--help"], "Run one of the paper's experiments"),
                          (["navigate", "--help"], "Robot crowd navigation")):
@@ -110,15 +124,14 @@ def test_the_applications_come_in_through_their_entry_points_like_any_plugin(tmp
         assert out.returncode == 0 and served in out.stdout, out.stderr
 
 
-def test_disabling_the_applications_removes_their_commands(tmp_path):
-    folder = dist_info_folder(tmp_path)
-    off = {"SOCIALPOSE_DISABLE_PLUGINS": "experiments,navigation"}
+def test_disabling_the_applications_removes_their_commands(listed_disabled):
+    folder, off, listed = listed_disabled
     help_text = _run(["--help"], folder, off).stdout
     assert "run" in help_text and "experiment" not in help_text and "navigate" not in help_text
     out = _run(["experiment", "main", "--budget", "smoke"], folder, off)
     assert out.returncode == 2 and "No such command 'experiment'" in out.stderr
-    listed = _run(["plugins"], folder, off).stdout
-    assert "experiments  (" not in listed and "navigation  (" not in listed and "core  (socialpose" in listed
+    assert "experiments  (" not in listed.stdout and "navigation  (" not in listed.stdout
+    assert "core  (socialpose" in listed.stdout
 
 
 class _Commands:
