@@ -86,7 +86,10 @@ def _train(runtime, backbone="autobots", pose="3d", steps=3, tmp_path=None, **ov
 def test_fp16_gradient_scaler_path_runs_on_the_cpu(tmp_path):
     """The fp16 branch (GradScaler: scale, unscale before clipping, step, update) on CPU autocast,
     which the CLI refuses (CUDA only) but torch supports: the code path a GPU takes."""
-    result = _train(devices.Runtime(torch.device("cpu"), "fp16"), tmp_path=tmp_path)
+    from socialpose_core.testing import smoke_config
+
+    narrow = {**smoke_config("autobots", "3d").backbone_config, "hidden": 32}  # CPU fp16 matmuls are slow: 6x faster
+    result = _train(devices.Runtime(torch.device("cpu"), "fp16"), tmp_path=tmp_path, batch_size=4, backbone_config=narrow)
     assert result.steps == 3
     assert all(p.dtype == torch.float32 and torch.isfinite(p).all() for p in result.model.parameters())
 
