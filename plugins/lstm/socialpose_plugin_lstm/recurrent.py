@@ -158,16 +158,45 @@ class PooledEncoder(nn.Module):
         pos, valid = batch.obs_traj, batch.obs_valid & batch.agent_valid[..., None]
         h = pos.new_zeros(batch.A, self.hidden)
         c = torch.zeros_like(h)
+        if self.primary_alone and self.training:
+            return self.primaries_alone(batch, pose, pos, valid, h, c)
         steps = [h]
-        alone = self.primary_alone and self.training
         for t in range(1, batch.obs_len):
             present = valid[:, :, t] & valid[:, :, t - 1]  # a displacement is known
             p = None if pose is None or self.pooling is None else pose.per_step[:, t]
             h, c = lstm_step(self.lstm, self.input_embedding, self.pooling, h, c, batch.flat(pos[:, :, t]),
-                             batch.flat(pos[:, :, t - 1]), present, p, detach_pooled=self.detach_pooled,
-                             primary_alone=alone)
+                             batch.flat(pos[:, :, t - 1]), present, p, detach_pooled=self.detach_pooled)
             steps.append(h)
         return RecurrentFeatures(per_step=torch.stack(steps, dim=1), mask=batch.flat(batch.obs_valid), final=h, cell=c)
+
+    def primaries_alone(self, batch, pose, pos, valid, h, c) -> RecurrentFeatures:
+        """The loop above with only each scene's primary stepping (``lstm_step``'s
+        ``primary_alone``). Its inputs read no hidden state, so the embedded displacements and the
+        grids of every observed step are computed at once, the steps as extra scenes; only the
+        LSTM cell runs step by step. The other agents keep their zero states."""
+        b, n, t1 = batch.B, batch.N, batch.obs_len - 1
+        present = (valid[:, :, 1:] & valid[:, :, :-1]).permute(2, 0, 1)  # [T-1, B, N]: a displacement is known
+        now = pos[:, :, 1:].permute(2, 0, 1, 3)  # [T-1, B, N, 2]
+        vel = now - pos[:, :, :-1].permute(2, 0, 1, 3)
+        d_pose = 0 if pose is None else pose.per_step.shape[-1]
+        states = now.new_zeros(t1, b, n, self.hidden + d_pose)  # the grid reads no hidden state: zeros stand in
+        if pose is not None:
+            states[..., self.hidden:] = pose.per_step[:, 1:batch.obs_len].reshape(b, n, t1, d_pose).permute(2, 0, 1, 3)
+        pooled = self.pooling(states.flatten(0, 1), now.flatten(0, 1), vel.flatten(0, 1), present.flatten(0, 1),
+                              queries=1).reshape(t1, b, -1)
+        inputs = torch.cat([self.input_embedding(vel[:, :, 0]), pooled], dim=-1)  # [T-1, B, in]
+        hp, cp = h.reshape(b, n, -1)[:, 0], c.reshape(b, n, -1)[:, 0]
+        steps = [hp]
+        for t in range(t1):
+            h2, c2 = self.lstm(inputs[t], (hp, cp))
+            m = present[t, :, :1]
+            hp, cp = torch.where(m, h2, hp), torch.where(m, c2, cp)
+            steps.append(hp)
+        others = h.new_zeros(b, n - 1, len(steps), self.hidden)
+        per_step = torch.cat([torch.stack(steps, dim=1)[:, None], others], dim=1).reshape(b * n, len(steps), -1)
+        final = torch.cat([hp[:, None], others[:, :, 0]], dim=1).reshape(b * n, -1)
+        cell = torch.cat([cp[:, None], others[:, :, 0]], dim=1).reshape(b * n, -1)
+        return RecurrentFeatures(per_step=per_step, mask=batch.flat(batch.obs_valid), final=final, cell=cell)
 
 
 def check_primary_alone(pooling, primary_alone: bool) -> None:
