@@ -125,13 +125,13 @@ def test_the_applications_come_in_through_their_entry_points_like_any_plugin(lis
 
 
 def test_disabling_the_applications_removes_their_commands(listed_disabled):
-    folder, off, listed = listed_disabled
+    folder, off, listing = listed_disabled
     help_text = _run(["--help"], folder, off).stdout
     assert "run" in help_text and "experiment" not in help_text and "navigate" not in help_text
     out = _run(["experiment", "main", "--budget", "smoke"], folder, off)
     assert out.returncode == 2 and "No such command 'experiment'" in out.stderr
-    assert "experiments  (" not in listed.stdout and "navigation  (" not in listed.stdout
-    assert "core  (socialpose" in listed.stdout
+    assert "experiments  (" not in listing.stdout and "navigation  (" not in listing.stdout
+    assert "core  (socialpose" in listing.stdout
 
 
 class _Commands:
