@@ -156,10 +156,10 @@ class PooledEncoder(nn.Module):
 
     def forward(self, batch, pose):
         pos, valid = batch.obs_traj, batch.obs_valid & batch.agent_valid[..., None]
+        if self.primary_alone and self.training:
+            return self.primaries_alone(batch, pose, pos, valid)
         h = pos.new_zeros(batch.A, self.hidden)
         c = torch.zeros_like(h)
-        if self.primary_alone and self.training:
-            return self.primaries_alone(batch, pose, pos, valid, h, c)
         steps = [h]
         for t in range(1, batch.obs_len):
             present = valid[:, :, t] & valid[:, :, t - 1]  # a displacement is known
@@ -169,7 +169,7 @@ class PooledEncoder(nn.Module):
             steps.append(h)
         return RecurrentFeatures(per_step=torch.stack(steps, dim=1), mask=batch.flat(batch.obs_valid), final=h, cell=c)
 
-    def primaries_alone(self, batch, pose, pos, valid, h, c) -> RecurrentFeatures:
+    def primaries_alone(self, batch, pose, pos, valid) -> RecurrentFeatures:
         """The loop above with only each scene's primary stepping (``lstm_step``'s
         ``primary_alone``). Its inputs read no hidden state, so the embedded displacements and the
         grids of every observed step are computed at once, the steps as extra scenes; only the
@@ -185,18 +185,21 @@ class PooledEncoder(nn.Module):
         pooled = self.pooling(states.flatten(0, 1), now.flatten(0, 1), vel.flatten(0, 1), present.flatten(0, 1),
                               queries=1).reshape(t1, b, -1)
         inputs = torch.cat([self.input_embedding(vel[:, :, 0]), pooled], dim=-1)  # [T-1, B, in]
-        hp, cp = h.reshape(b, n, -1)[:, 0], c.reshape(b, n, -1)[:, 0]
+        hp = pos.new_zeros(b, self.hidden)
+        cp = torch.zeros_like(hp)
         steps = [hp]
         for t in range(t1):
             h2, c2 = self.lstm(inputs[t], (hp, cp))
             m = present[t, :, :1]
             hp, cp = torch.where(m, h2, hp), torch.where(m, c2, cp)
             steps.append(hp)
-        others = h.new_zeros(b, n - 1, len(steps), self.hidden)
-        per_step = torch.cat([torch.stack(steps, dim=1)[:, None], others], dim=1).reshape(b * n, len(steps), -1)
-        final = torch.cat([hp[:, None], others[:, :, 0]], dim=1).reshape(b * n, -1)
-        cell = torch.cat([cp[:, None], others[:, :, 0]], dim=1).reshape(b * n, -1)
-        return RecurrentFeatures(per_step=per_step, mask=batch.flat(batch.obs_valid), final=final, cell=cell)
+
+        def every_agent(primary):  # [B, ...] -> [A, ...]: the primary's rows, zeros for the others
+            return torch.cat([primary[:, None], primary.new_zeros(b, n - 1, *primary.shape[1:])], dim=1).flatten(0, 1)
+
+        per_step = every_agent(torch.stack(steps, dim=1))
+        return RecurrentFeatures(per_step=per_step, mask=batch.flat(batch.obs_valid), final=per_step[:, -1],
+                                 cell=every_agent(cp))
 
 
 def check_primary_alone(pooling, primary_alone: bool) -> None:
