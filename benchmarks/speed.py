@@ -97,6 +97,7 @@ def build(name: str, backbone_config: dict, pose: str, batch_size, scenes):
     import torch
 
     from socialpose_core.engine.config import resolve_config
+    from socialpose_core.engine.optim import Adam
     from socialpose_core.engine.trainer import make_model, resolve_layout
     from socialpose_core.plugins import get_manager
 
@@ -109,7 +110,7 @@ def build(name: str, backbone_config: dict, pose: str, batch_size, scenes):
     optimizers = []
     if params:
         optimizers = (model.backbone.configure_optimizers(model, config.lr, config.weight_decay)
-                      or [torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)])
+                      or [Adam(params, lr=config.lr, weight_decay=config.weight_decay)])
     return config, model, optimizers
 
 
@@ -309,6 +310,7 @@ EAGER_CHECK_SCENES = 8
 def bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_scenes, args, peak, devices):
     import torch
 
+    from socialpose_core.engine.optim import Adam
     from socialpose_core.engine.trainer import make_batch
 
     rows = {}
@@ -358,7 +360,7 @@ def bench_backbone(name, label, backbone_config, batch_size, train_scenes, test_
                 cfg = config
                 net = copy.deepcopy(model).to(device)
                 opts = (net.backbone.configure_optimizers(net, cfg.lr, cfg.weight_decay)
-                        or [torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=cfg.lr)])
+                        or [Adam([p for p in net.parameters() if p.requires_grad], lr=cfg.lr)])
                 on_dev = [b.to(device) for b in train_batches[pose]]
                 sec = interleaved_training({"x": stepper(cfg, net, opts)}, {"x": on_dev}, args.steps, device)["x"]
                 rows[pose][f"{device}_train_scenes_s"] = size / sec
@@ -575,6 +577,7 @@ def side_by_side(name: str, threads: int, scenes: list, references, args, second
 
     import torch
 
+    from socialpose_core.engine.optim import Adam
     from socialpose_core.engine.trainer import make_batch
 
     torch.set_num_threads(threads)
@@ -586,8 +589,8 @@ def side_by_side(name: str, threads: int, scenes: list, references, args, second
         raise SystemExit(f"speed.py: {name}'s batch size is {config.batch_size}, its reference's {size}")
     as_is = copy.deepcopy(model)
     as_is_optimizers = (as_is.backbone.configure_optimizers(as_is, config.lr, config.weight_decay)
-                        or [torch.optim.Adam([p for p in as_is.parameters() if p.requires_grad], lr=config.lr,
-                                             weight_decay=config.weight_decay)])
+                        or [Adam([p for p in as_is.parameters() if p.requires_grad], lr=config.lr,
+                                 weight_decay=config.weight_decay)])
     count = min(args.steps + 1, len(scenes) // size)
     chunks = [slice(i * size, (i + 1) * size) for i in range(count)]
     batches = {"like": [make_batch(config, like_scenes[c]) for c in chunks],

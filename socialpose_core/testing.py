@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import torch
 
+from socialpose_core.engine.optim import Adam
 from socialpose_core.scene import CYCLIST, PEDESTRIAN, Protocol, Scene, SceneMeta
 
 TEST_PROTOCOL = Protocol(obs_len=9, pred_len=12, fps=2.5)
@@ -92,7 +93,7 @@ def training_step(model, config, batch, step: int = 0, lr: float = 1e-2):
     """One optimiser step the way the engine takes it (the backbone's training_step where it has one)."""
     backbone = model.backbone
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizers = backbone.configure_optimizers(model, lr, 0.0) or [torch.optim.Adam(params, lr=lr)]
+    optimizers = backbone.configure_optimizers(model, lr, 0.0) or [Adam(params, lr=lr)]
     model.train()
     logs = backbone.training_step(model, batch, optimizers, step)
     if logs is None:

@@ -19,6 +19,7 @@ import torch
 from socialpose_core.engine.checkpoint import Checkpoint, latest_checkpoint, rolling_paths
 from socialpose_core.engine.config import resolve_config
 from socialpose_core.engine.logs import read_steps, read_validation
+from socialpose_core.engine.optim import Adam
 from socialpose_core.engine.trainer import train
 from socialpose_core.plugins import get_manager
 from socialpose_core.testing import random_scenes
@@ -179,7 +180,7 @@ def test_with_every_checkpoint_damaged_the_run_starts_afresh(tmp_path, scenes, u
 def test_a_refusal_after_the_weights_were_loaded_leaves_no_trace(tmp_path, scenes, uninterrupted, monkeypatch):
     _interrupted(scenes, tmp_path / "cut")
 
-    calls, load = [], torch.optim.Adam.load_state_dict
+    calls, load = [], Adam.load_state_dict
 
     def refuse(self, state):  # the two checkpoints' states (after their weights were loaded); not the fresh one
         calls.append(1)
@@ -187,7 +188,7 @@ def test_a_refusal_after_the_weights_were_loaded_leaves_no_trace(tmp_path, scene
             raise ValueError("loaded group has a different size")
         load(self, state)
 
-    monkeypatch.setattr(torch.optim.Adam, "load_state_dict", refuse)
+    monkeypatch.setattr(Adam, "load_state_dict", refuse)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         resumed = train(_config(), scenes, tmp_path / "cut", resume=True)

@@ -16,6 +16,7 @@ import attrs
 import pytest
 import torch
 
+from socialpose_core.engine.optim import Adam
 from socialpose_core.plugins import get_manager
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "backbones_attention.md"
@@ -50,7 +51,7 @@ def optimiser_defaults(backbone) -> dict:
     train = backbone.train_defaults
     optimisers = backbone.configure_optimizers(torch.nn.Linear(1, 1), train.lr, train.weight_decay)
     if optimisers is None:  # the engine's default
-        return torch.optim.Adam(torch.nn.Linear(1, 1).parameters(), lr=train.lr).defaults
+        return Adam(torch.nn.Linear(1, 1).parameters(), lr=train.lr).defaults
     (optimiser,) = optimisers
     return optimiser.defaults
 

@@ -33,6 +33,7 @@ from socialpose_core.engine.checkpoint import (BEST, Checkpoint, latest_checkpoi
                                                save_rolling)
 from socialpose_core.engine.config import NOT_TRAINING, ConfigError, TrainConfig
 from socialpose_core.engine.logs import TrainingLog
+from socialpose_core.engine.optim import Adam
 from socialpose_core import pose_corruption
 from socialpose_core.pose_encoder import PoseEncoderConfig
 
@@ -254,7 +255,7 @@ def make_optimizers(model, config: TrainConfig) -> tuple[list, list]:
     """The backbone's optimisers (Adam by default) and a StepLR scheduler for each."""
     params = [p for p in model.parameters() if p.requires_grad]
     optimizers = (model.backbone.configure_optimizers(model, config.lr, config.weight_decay) or
-                  [torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)]) if params else []
+                  [Adam(params, lr=config.lr, weight_decay=config.weight_decay)]) if params else []
     return optimizers, [torch.optim.lr_scheduler.StepLR(o, config.lr_step, config.lr_gamma) for o in optimizers]
 
 

@@ -33,6 +33,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from socialpose_core.backbone import Backbone, NeighbourRule, TrainDefaults
+from socialpose_core.engine.optim import Adam
 from socialpose_core.features import Features, Prediction
 from socialpose_core.neighbours import AgentRows
 from socialpose_core.pose_encoder import sinusoidal_encoding
@@ -551,4 +552,4 @@ class AutoBots(Backbone):
     def configure_optimizers(self, model, lr: float, weight_decay: float):
         params = [p for p in model.parameters() if p.requires_grad]
         # eps 1e-4: process_args.py:46, train.py:39-40
-        return [torch.optim.Adam(params, lr=lr, eps=1e-4, weight_decay=weight_decay)]
+        return [Adam(params, lr=lr, eps=1e-4, weight_decay=weight_decay)]

@@ -32,6 +32,7 @@ from attrs import validators
 from torch import nn
 
 from socialpose_core.backbone import Backbone, NeighbourRule, TrainDefaults
+from socialpose_core.engine.optim import Adam
 from socialpose_core.features import Prediction
 from socialpose_core.modules import scene_normal
 from socialpose_plugin_gan.discriminators import LocalDiscriminator, PooledDiscriminator
@@ -363,8 +364,8 @@ class GAN(Backbone):
         d_params = [p for p in self._discriminator(model).parameters() if p.requires_grad]
         ids = {id(p) for p in d_params}
         g_params = [p for p in model.parameters() if p.requires_grad and id(p) not in ids]
-        return [torch.optim.Adam(g_params, lr=lr, weight_decay=weight_decay),
-                torch.optim.Adam(d_params, lr=lr, weight_decay=weight_decay)]
+        return [Adam(g_params, lr=lr, weight_decay=weight_decay),
+                Adam(d_params, lr=lr, weight_decay=weight_decay)]
 
     def phases(self) -> list[str]:
         """The steps one ``training_step`` takes on its batch, in the recipe's order: Trajnet++

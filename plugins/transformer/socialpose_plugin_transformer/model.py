@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from socialpose_core.backbone import Backbone, TrainDefaults
+from socialpose_core.engine.optim import Adam
 from socialpose_core.features import Features, Prediction
 from socialpose_core.neighbours import AgentRows
 from socialpose_core.pose_encoder import sinusoidal_encoding
@@ -269,4 +270,4 @@ class TrajectoryTransformer(Backbone):
     def configure_optimizers(self, model, lr: float, weight_decay: float):
         params = [p for p in model.parameters() if p.requires_grad]
         # betas (0.9, 0.98), eps 1e-9: train_individualTF.py:121
-        return [torch.optim.Adam(params, lr=lr, betas=(0.9, 0.98), eps=1e-9, weight_decay=weight_decay)]
+        return [Adam(params, lr=lr, betas=(0.9, 0.98), eps=1e-9, weight_decay=weight_decay)]

@@ -1,0 +1,66 @@
+"""engine/optim.py's Adam is torch's, bit for bit, without importing torch._dynamo."""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+
+import torch
+
+from socialpose_core.engine.optim import Adam
+
+
+def _train(optimiser_class, steps, state=None, **options):
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(5, 8), torch.nn.Tanh(), torch.nn.Linear(8, 3))
+    optimiser = optimiser_class(model.parameters(), lr=1e-2, **options)
+    if state is not None:
+        model.load_state_dict(state[0])
+        optimiser.load_state_dict(copy.deepcopy(state[1]))  # loading keeps the tensors it is given
+    scheduler = torch.optim.lr_scheduler.StepLR(optimiser, 3, 0.5)
+    data = torch.Generator().manual_seed(1)
+    for _ in range(steps):
+        optimiser.zero_grad()
+        model(torch.randn(7, 5, generator=data)).pow(2).sum().backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimiser.step()
+        scheduler.step()
+    return model, optimiser
+
+
+def test_the_same_weights_and_state_as_torchs_adam():
+    for options in ({}, {"eps": 1e-4, "weight_decay": 0.1}, {"betas": (0.9, 0.98), "eps": 1e-9}):
+        ours, our_optimiser = _train(Adam, 8, **options)
+        theirs, their_optimiser = _train(torch.optim.Adam, 8, **options)
+        for x, y in zip(ours.parameters(), theirs.parameters()):
+            assert torch.equal(x, y), options
+        ours_state, theirs_state = our_optimiser.state_dict(), their_optimiser.state_dict()
+        assert ours_state["param_groups"] == theirs_state["param_groups"]
+        for key, value in theirs_state["state"].items():
+            for name, tensor in value.items():
+                assert torch.equal(ours_state["state"][key][name], tensor), (key, name)
+
+
+def test_checkpoints_cross_between_the_two_and_resume_identically():
+    model, optimiser = _train(torch.optim.Adam, 4, weight_decay=0.1)
+    state = (model.state_dict(), optimiser.state_dict())
+    ours, _ = _train(Adam, 4, state=state, weight_decay=0.1)
+    theirs, _ = _train(torch.optim.Adam, 4, state=state, weight_decay=0.1)
+    for x, y in zip(ours.parameters(), theirs.parameters()):
+        assert torch.equal(x, y)
+
+
+def test_training_with_it_does_not_import_torch_dynamo():
+    script = (
+        "import sys, torch\n"
+        "from socialpose_core.engine.optim import Adam\n"
+        "model = torch.nn.Linear(3, 2)\n"
+        "opt = Adam(model.parameters(), lr=1e-3)\n"
+        "sched = torch.optim.lr_scheduler.StepLR(opt, 2)\n"
+        "opt.zero_grad(); model(torch.ones(4, 3)).sum().backward(); opt.step(); sched.step()\n"
+        "opt.load_state_dict(opt.state_dict())\n"
+        "assert 'torch._dynamo' not in sys.modules, 'torch._dynamo was imported'\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
