@@ -302,32 +302,66 @@ def _oracle_type(tools, paths):
     return 4, []
 
 
-@pytest.mark.skipif(not (DATA / "trajnetpp-real").is_dir(), reason="../shared/data/trajnetpp-real is absent")
-def test_categorisation_agrees_with_trajnetplusplustools():
-    import warnings
+CATEGORISED = DATA / "trajnetpp-real" / "trajdata" / "train" / "biwi_hotel.ndjson"
+# the official types of every third scene of CATEGORISED (`_official_types`), stored: its Kalman
+# filter's EM takes 0.3 s a scene, so the suite reads them and the slow test recomputes them
+OFFICIAL_TYPES = Path(__file__).resolve().parent / "fixtures" / "trajnetpp_official_types.json"
 
-    from socialpose_core.datasets.tracks import categorise_trajectory
+
+def _official_types() -> dict:
+    """{scene id: [type, sorted interaction subtypes]} of every third scene of CATEGORISED, as
+    trajnetplusplustools categorises them."""
+    import warnings
 
     tools = _tools()
     pytest.importorskip("pykalman", reason="pykalman (trajnetplusplustools' Kalman) is not installed")
-    f = DATA / "trajnetpp-real" / "trajdata" / "train" / "biwi_hotel.ndjson"
-    ours = {s.meta.scene_id: s for s in trajnetpp.load(str(f), {"val_fraction": "0", "test_fraction": "0"}).train}
     np.random.seed(0)  # the oracle's Kalman averages random samples
-    same = same_sub = both_interacting = total = 0
+    types = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        for k, (sid, paths) in enumerate(tools.Reader(str(f), scene_type="paths").scenes()):
-            if k % 3:
-                continue
-            scene = ours[f"biwi_hotel/{sid}"]
-            o = _oracle_type(tools, paths)
-            m = categorise_trajectory(scene.traj, scene.valid, OBS)
-            total += 1
-            same += m[0] == o[0]
-            if m[0] == o[0] == 3:
-                both_interacting += 1
-                same_sub += sorted(m[1]) == o[1]
-    assert total == 77 and same / total >= 0.95 and same_sub / both_interacting >= 0.95
+        for k, (sid, paths) in enumerate(tools.Reader(str(CATEGORISED), scene_type="paths").scenes()):
+            if k % 3 == 0:
+                kind, subtypes = _oracle_type(tools, paths)
+                types[f"biwi_hotel/{sid}"] = [int(kind), [int(t) for t in subtypes]]
+    return types
+
+
+def _agreement(ours: dict, official: dict) -> tuple[float, float]:
+    """The share of scenes of the same type, and of interacting scenes of the same subtypes."""
+    same = [ours[sid][0] == t for sid, (t, _) in official.items()]
+    interacting = [sorted(ours[sid][1]) == sorted(sub) for sid, (t, sub) in official.items() if ours[sid][0] == t == 3]
+    return sum(same) / len(same), sum(interacting) / len(interacting)
+
+
+def _our_types(ids) -> dict:
+    from socialpose_core.datasets.tracks import categorise_trajectory
+
+    scenes = {s.meta.scene_id: s for s in trajnetpp.load(str(CATEGORISED), {"val_fraction": "0", "test_fraction": "0"}).train}
+    types = {}
+    for sid in ids:
+        kind, subtypes = categorise_trajectory(scenes[sid].traj, scenes[sid].valid, OBS)
+        types[sid] = [int(kind), sorted(int(t) for t in subtypes)]
+    return types
+
+
+@pytest.mark.skipif(not CATEGORISED.is_file(), reason="../shared/data/trajnetpp-real is absent")
+def test_categorisation_agrees_with_trajnetplusplustools():
+    official = json.loads(OFFICIAL_TYPES.read_text())["types"]
+    assert len(official) == 77
+    same, same_subtypes = _agreement(_our_types(official), official)
+    assert same >= 0.95 and same_subtypes >= 0.95
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not CATEGORISED.is_file(), reason="../shared/data/trajnetpp-real is absent")
+def test_the_stored_official_types_are_what_trajnetplusplustools_gives():
+    official = _official_types()
+    stored = json.loads(OFFICIAL_TYPES.read_text())["types"]
+    assert sorted(official) == sorted(stored)
+    same, same_subtypes = _agreement(stored, official)  # its random samples may move a borderline scene
+    assert same >= 0.97 and same_subtypes >= 0.97, f"{OFFICIAL_TYPES}: differs from the official tools'"
+    same, same_subtypes = _agreement(_our_types(official), official)
+    assert same >= 0.95 and same_subtypes >= 0.95
 
 
 def test_the_trajnetpp_table_scores_a_row_with_the_official_tools_as_ours(tmp_path, monkeypatch):
