@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import subprocess
 import sys
 
 import torch
@@ -51,16 +50,13 @@ def test_checkpoints_cross_between_the_two_and_resume_identically():
         assert torch.equal(x, y)
 
 
-def test_training_with_it_does_not_import_torch_dynamo():
-    script = (
-        "import sys, torch\n"
-        "from socialpose_core.engine.optim import Adam\n"
-        "model = torch.nn.Linear(3, 2)\n"
-        "opt = Adam(model.parameters(), lr=1e-3)\n"
-        "sched = torch.optim.lr_scheduler.StepLR(opt, 2)\n"
-        "opt.zero_grad(); model(torch.ones(4, 3)).sum().backward(); opt.step(); sched.step()\n"
-        "opt.load_state_dict(opt.state_dict())\n"
-        "assert 'torch._dynamo' not in sys.modules, 'torch._dynamo was imported'\n"
-    )
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
+def test_training_with_it_does_not_import_torch_dynamo(monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch._dynamo", None)  # `import torch._dynamo` now raises ImportError
+    model = torch.nn.Linear(3, 2)
+    optimiser = Adam(model.parameters(), lr=1e-3)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimiser, 2)
+    optimiser.zero_grad()
+    model(torch.ones(4, 3)).sum().backward()
+    optimiser.step()
+    scheduler.step()
+    optimiser.load_state_dict(optimiser.state_dict())
