@@ -10,12 +10,20 @@ cheaper sibling in the default run where one exists (test_side_training trains t
 two processes through the Python API; test_engine interrupts and resumes a training in-process).
 Skipped unless ``--slow`` is given or a ``-m`` expression chooses; CI (.ci/run) runs ``-m slow``
 after the default run, and so every test.
+
+``SOCIALPOSE_FIGURES=off``: a run's PNGs cost more than its smoke training; the tests of the
+figures set it back on.
 """
+
+import os
 
 import pytest
 import torch
 
 torch.set_num_threads(1)
+# runs skip their PNGs (2-4 s each, matplotlib's import and Agg), here and in the processes tests
+# start; the tests of the figures turn them on (engine/report.py, figures_wanted)
+os.environ["SOCIALPOSE_FIGURES"] = "off"
 
 
 def pytest_addoption(parser):

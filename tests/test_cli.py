@@ -61,15 +61,18 @@ def _one_error_line(out, message):
     assert len(lines) == 1 and message in lines[0] and "Traceback" not in out.stderr, out.stderr
 
 
-def test_run_then_evaluate_reproduces_metrics_exactly(tmp_path):
+def test_run_then_evaluate_reproduces_metrics_exactly(tmp_path, monkeypatch):
     # the run through the real entry point (as a user types it; at smoke both models train in its
-    # one process, side_training.MIN_STEPS); the commands that read it back in this process
+    # one process, side_training.MIN_STEPS), drawing its figures as a user's run does (the suite
+    # skips them elsewhere: conftest.py); the commands that read it back in this process
+    monkeypatch.setenv("SOCIALPOSE_FIGURES", "on")
     out = socialpose("run", "--budget", "smoke", "--pose", "3d", "--out", str(tmp_path), "--name", "r", *SMOKE_DATA)
     assert out.returncode == 0, out.stderr
     assert "trajectory only" in out.stdout and "+ 3D pose" in out.stdout and "gain" in out.stdout
     folder = tmp_path / "r"
-    for name in ("config.json", "metrics.json", "report.md", "scenes.png"):
+    for name in ("config.json", "metrics.json", "report.md", "scenes.png", "curves.png"):
         assert (folder / name).is_file(), name
+    assert "![test scenes](scenes.png)" in (folder / "report.md").read_text()
     assert (folder / "pose" / "checkpoints" / "best.safetensors").is_file()
     metrics = json.loads((folder / "metrics.json").read_text())
     assert set(metrics) == {"baseline", "pose", "gain"}
@@ -96,6 +99,9 @@ def test_run_on_data_without_pose_trains_the_trajectory_model_alone(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "has no pose: training the trajectory-only model alone" in out.stdout
     assert "+ 3D pose" not in out.stdout
+    # SOCIALPOSE_FIGURES=off (conftest.py): no PNG drawn, and the report links none
+    (folder,) = (tmp_path / "runs").iterdir()
+    assert not list(folder.glob("*.png")) and ".png" not in (folder / "report.md").read_text()
 
 
 def test_plugins_and_datasets_listings():

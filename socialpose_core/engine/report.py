@@ -7,6 +7,7 @@ Outside the training code's digest (``code_digest``): nothing here decides what 
 from __future__ import annotations
 
 import json
+import os
 from typing import TYPE_CHECKING, Optional
 
 if TYPE_CHECKING:
@@ -82,9 +83,20 @@ def dataset_table(result: RunResult) -> Optional[tuple[list[str], list[list[str]
     return header, rows
 
 
+FIGURES_ENV = "SOCIALPOSE_FIGURES"
+
+
+def figures_wanted() -> bool:
+    """Whether runs draw their PNGs: not where ``$SOCIALPOSE_FIGURES`` is off (or 0, false, no).
+    Drawing costs 2-4 s a run on our CPUs (matplotlib's import and Agg), more than a smoke training:
+    headless batch jobs and the test suite skip it."""
+    return os.environ.get(FIGURES_ENV, "").strip().lower() not in ("off", "0", "false", "no")
+
+
 def write_outputs(result: RunResult, test_scenes: list, figures: bool = True):
     """The run folder's config, metrics, training record and report; with ``figures`` also its PNGs
-    (drawn once, when the last model is in: they cost more than all the rest)."""
+    (drawn once, when the last model is in: they cost more than all the rest), unless
+    ``figures_wanted`` says no."""
     from socialpose_core.engine.code_digest import checkout_commit, training_code_digest
 
     folder = result.folder
@@ -123,9 +135,11 @@ def write_outputs(result: RunResult, test_scenes: list, figures: bool = True):
                      f"(step {m.best_step}, val ADE {fmt(m.best_val)})")
     if result.side_by_side:
         lines.append("- the two models trained at the same time, in two processes (`--serial`: one after the other)")
-    lines += ["", "![learning curves](curves.png)", "", "![test scenes](scenes.png)", ""]
-    (folder / "report.md").write_text("\n".join(lines))
-    if not figures:
+    drawn = figures_wanted()
+    if drawn:
+        lines += ["", "![learning curves](curves.png)", "", "![test scenes](scenes.png)"]
+    (folder / "report.md").write_text("\n".join(lines + [""]))
+    if not (figures and drawn):
         return
     try:
         from socialpose_core.plots import draw_learning_curves, draw_run_scenes
