@@ -82,6 +82,18 @@ def test_categorise_static_linear_interacting_other():
     assert typ == 3 and 1 in sub
 
 
+def test_the_kalman_prediction_as_one_matrix_equals_the_filter():
+    from socialpose_core.datasets.tracks import _kalman_filter_final, _kalman_final
+
+    rng = np.random.default_rng(0)
+    for obs_len in (2, 5, 9):
+        for pred_len in (1, 12):
+            for _ in range(20):
+                obs = rng.normal(size=(obs_len, 2)) * rng.uniform(0.1, 20) + rng.uniform(-300, 300, 2)
+                np.testing.assert_allclose(_kalman_final(obs, pred_len), _kalman_filter_final(obs, pred_len),
+                                           rtol=0, atol=1e-9)
+
+
 def test_balance_keeps_a_tenth_of_static_and_caps_shares():
     from socialpose_core.scene import Scene, SceneMeta
 

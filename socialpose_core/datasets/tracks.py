@@ -20,6 +20,7 @@ numpy only.
 
 from __future__ import annotations
 
+import functools
 from typing import Optional, Sequence
 
 import attrs
@@ -226,7 +227,7 @@ def local_pose(pose: np.ndarray, joint_valid: Optional[np.ndarray], skeleton_nam
 # Trajnet++ categorisation
 
 
-def _kalman_final(obs: np.ndarray, pred_len: int) -> np.ndarray:
+def _kalman_filter_final(obs: np.ndarray, pred_len: int) -> np.ndarray:
     """Final position of a constant-velocity Kalman prediction from the observed points [T_obs, 2].
 
     Transition and observation covariances as trajnetplusplusdataset's kalman.py (1e-5 and
@@ -251,6 +252,21 @@ def _kalman_final(obs: np.ndarray, pred_len: int) -> np.ndarray:
     for _ in range(pred_len):
         x = F @ x
     return np.array([x[0], x[2]])
+
+
+@functools.lru_cache(maxsize=None)
+def _kalman_weights(obs_len: int, pred_len: int) -> np.ndarray:
+    """[2, obs_len * 2]: the filter's covariances and gains do not depend on the points, so its
+    final position is linear in them; the filter run on each unit input gives the matrix."""
+    basis = np.eye(obs_len * 2).reshape(obs_len * 2, obs_len, 2)
+    weights = np.stack([_kalman_filter_final(b, pred_len) for b in basis], axis=1)
+    weights.flags.writeable = False
+    return weights
+
+
+def _kalman_final(obs: np.ndarray, pred_len: int) -> np.ndarray:
+    """``_kalman_filter_final(obs, pred_len)`` as one matrix product (the same to rounding)."""
+    return _kalman_weights(len(obs), pred_len) @ np.asarray(obs, dtype=np.float64).reshape(-1)
 
 
 def _angles(path: np.ndarray, neigh: np.ndarray, obs_len: int, stride: int):
