@@ -36,7 +36,7 @@ import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option
-from socialpose_core.datasets.reader_checks import EXACT_INT, PIXEL_LIMIT, json_number, load_json, number, within
+from socialpose_core.datasets.reader_checks import EXACT_INT, PIXEL_LIMIT, json_number, json_numbers, load_json, number, within
 from socialpose_core.datasets.tracks import Tracks, splits_dataset, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
@@ -187,7 +187,7 @@ def read_keypoints(path: Path, problems: Problems):
         try:
             frame = frame_of[a["image_id"]]
             pid = json_number(a["track_id"])
-            kp = np.asarray([json_number(v) for v in a["keypoints"]], dtype=np.float64)
+            kp = json_numbers(a["keypoints"])
         except (KeyError, TypeError, ValueError):
             problems.bad(where, "expected image_id (of a listed image), a numeric track_id and a list of numbers "
                                 "keypoints", "missing field")

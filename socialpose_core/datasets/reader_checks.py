@@ -113,6 +113,14 @@ def json_number(value) -> float:
     return float(value)
 
 
+def json_numbers(values) -> np.ndarray:
+    """A JSON list of numbers as a float64 array; anything else (a string or bool among them, not a
+    list) raises TypeError, as ``json_number`` does for one value."""
+    if not isinstance(values, list) or not {type(v) for v in values} <= {int, float}:
+        raise TypeError(f"{str(values)[:60]} is not a list of numbers")
+    return np.asarray(values, dtype=np.float64)
+
+
 def within(values, limit: float = COORD_LIMIT) -> np.ndarray:
     """Elementwise |x| <= limit (NaN and inf are False)."""
     return np.abs(np.asarray(values, dtype=np.float64)) <= limit

@@ -31,7 +31,7 @@ import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option
-from socialpose_core.datasets.reader_checks import json_number, load_json, number, split_where, within
+from socialpose_core.datasets.reader_checks import json_number, json_numbers, load_json, number, split_where, within
 from socialpose_core.datasets.tracks import Tracks, splits_dataset, tracks_to_scenes
 from socialpose_core.scene import CYCLIST, PEDESTRIAN, Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
@@ -129,9 +129,7 @@ def read_track(path: Path, opts: dict):
     if split is None:
         raise ValueError(f"set {data['set']!r}: expected train, validation or test")
     try:
-        if not isinstance(data["timestamps"], list):
-            raise TypeError
-        ts = np.array([json_number(t) for t in data["timestamps"]], dtype=np.float64)
+        ts = json_numbers(data["timestamps"])
     except TypeError:
         raise ValueError("timestamps: expected a list of numbers") from None
     if ts.ndim != 1 or len(ts) < 2 or not np.isfinite(ts).all() or not (np.diff(ts) > 0).all():
