@@ -110,10 +110,11 @@ class Scene:
         _check(t == self.meta.protocol.seq_len, sid,
                f"traj has {t} steps, the protocol expects {self.meta.protocol.seq_len} ({self.meta.protocol.describe()})")
         _check(self.valid.shape == (n, t), sid, f"valid must be [{n}, {t}], got {self.valid.shape}")
-        _check(bool(np.isfinite(self.traj[self.valid]).all()), sid, "traj has NaN or inf at a valid step")
-        _check(bool((np.abs(self.traj[self.valid]) <= MAX_COORD).all()), sid,
-               f"traj has a coordinate beyond {MAX_COORD:g} at a valid step")
-        self.traj = np.where(self.valid[..., None], self.traj, 0.0).astype(np.float32)
+        traj = np.where(self.valid[..., None], self.traj, np.float32(0.0))
+        if not np.abs(traj).max() <= MAX_COORD:  # NaN, inf or too far, at a valid step (the max keeps a NaN)
+            _check(bool(np.isfinite(traj).all()), sid, "traj has NaN or inf at a valid step")
+            _check(False, sid, f"traj has a coordinate beyond {MAX_COORD:g} at a valid step")
+        self.traj = traj
         obs = self.meta.protocol.obs_len
         _check(bool(self.valid[0, obs - 1]), sid, "the primary agent (index 0) must be observed at the last observed step")
         if self.agent_class is None:
@@ -142,9 +143,11 @@ class Scene:
             jv = np.isfinite(pose).all(-1) if jv is None else np.asarray(jv, dtype=bool)
             _check(jv.shape == pose.shape[:3], sid, f"joint_valid{kind} must be {list(pose.shape[:3])}, got {list(jv.shape)}")
             jv = jv & self.valid[..., None]
-            _check(bool(np.isfinite(pose[jv]).all()), sid, f"pose{kind} has NaN or inf at a valid joint")
-            _check(bool((np.abs(pose[jv]) <= MAX_COORD).all()), sid, f"pose{kind} has a coordinate beyond {MAX_COORD:g}")
-            setattr(self, f"pose{kind}", np.where(jv[..., None], pose, 0.0).astype(np.float32))
+            pose = np.where(jv[..., None], pose, np.float32(0.0))
+            if pose.size and not np.abs(pose).max() <= MAX_COORD:  # NaN, inf or too far, at a valid joint
+                _check(bool(np.isfinite(pose).all()), sid, f"pose{kind} has NaN or inf at a valid joint")
+                _check(False, sid, f"pose{kind} has a coordinate beyond {MAX_COORD:g}")
+            setattr(self, f"pose{kind}", pose)
             setattr(self, f"joint_valid{kind}", jv)
 
     @property

@@ -20,9 +20,30 @@ def test_scene_zero_fills_unknown_values():
     assert (s.traj[1, :3] == 0).all() and np.isfinite(s.traj).all()
 
 
+def _one_bad(shape, value, at=(1, 4)):
+    a = np.ones(shape)
+    a[at] = value
+    return a
+
+
+def test_scene_zero_fills_an_unknown_pose_joint_even_if_not_finite():
+    pose = _one_bad((2, 21, 17, 3), np.inf, at=(1, 4, 2))
+    joint_valid = np.ones((2, 21, 17), bool)
+    joint_valid[1, 4, 2] = False
+    s = Scene(traj=np.ones((2, 21, 2)), valid=np.ones((2, 21), bool), meta=meta(skeleton3d="h36m_17"), pose3d=pose,
+              joint_valid3d=joint_valid)
+    assert s.pose3d.dtype == np.float32 and (s.pose3d[1, 4, 2] == 0).all() and np.isfinite(s.pose3d).all()
+    assert s.pose3d.sum() == 2 * 21 * 17 * 3 - 3 and not s.joint_valid3d[1, 4, 2]
+
+
 @pytest.mark.parametrize("change, message", [
     (dict(traj=np.ones((2, 20, 2))), "protocol expects 21"),
     (dict(traj=np.full((2, 21, 2), np.nan)), "NaN"),
+    (dict(traj=_one_bad((2, 21, 2), -np.inf)), "traj has NaN or inf at a valid step"),
+    (dict(traj=_one_bad((2, 21, 2), 1e9)), "traj has a coordinate beyond"),
+    (dict(pose3d=_one_bad((2, 21, 17, 3), np.nan, at=(0, 3, 5, 1)), joint_valid3d=np.ones((2, 21, 17), bool)),
+     "pose3d has NaN or inf at a valid joint"),
+    (dict(pose3d=_one_bad((2, 21, 17, 3), -1e9, at=(0, 3, 5, 1))), "pose3d has a coordinate beyond"),
     (dict(pose3d=np.zeros((2, 21, 5, 3))), "joints"),
     (dict(agent_class=np.zeros(3)), "agent_class"),
 ])
