@@ -162,8 +162,9 @@ BANDAI = Path(__file__).resolve().parents[2] / "shared" / "data" / "bandai-motio
 
 
 @pytest.mark.skipif(not BANDAI.is_dir(), reason=f"{BANDAI} is absent (the shared real data)")
-def test_a_measured_row_keeps_each_clips_errors_for_the_bootstrap(tmp_path):
-    options = {"limit": "12", "cache": "false"}
+def test_a_measured_row_keeps_each_clips_errors_for_the_bootstrap(tmp_path, monkeypatch):
+    monkeypatch.setenv("SOCIALPOSE_CACHE", str(tmp_path / "cache"))  # the second measure reads the clips from it
+    options = {"limit": "12"}
     row = rows.measure_model("constant_velocity", "none", f"bvh:{BANDAI}", options, "smoke", 0, tmp_path, "cv")
     assert Path(row["run"]).name == f"cv-{row['digest']}" and row["digest"] == rows.run_digest("constant_velocity")
     clips = row["groups"]["ade"]
