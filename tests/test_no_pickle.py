@@ -7,6 +7,7 @@ those modules; ``torch.load`` without ``weights_only=True``; ``numpy.load`` with
 """
 
 import ast
+import os
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -15,13 +16,18 @@ PICKLERS = {"pickle", "cPickle", "_pickle", "dill", "cloudpickle", "joblib"}
 SKIP_DIRS = {".git", "__pycache__", "build", "dist", "node_modules", "site-packages", "runs"}
 
 
+def _skipped(folder: str) -> bool:
+    return folder in SKIP_DIRS or folder.startswith(".") or folder.endswith(".egg-info") or "venv" in folder
+
+
 def python_files():
-    for path in sorted(ROOT.rglob("*.py")):
-        rel = path.relative_to(ROOT)
-        if any(part in SKIP_DIRS or part.startswith(".") or part.endswith(".egg-info") or "venv" in part
-               for part in rel.parts[:-1]):
-            continue
-        yield path
+    """Every .py file of the repository, not descending into the folders skipped (CI's .ci/venv holds
+    tens of thousands of files)."""
+    found = []
+    for folder, subfolders, files in os.walk(ROOT):
+        subfolders[:] = [d for d in subfolders if not _skipped(d)]
+        found += [Path(folder) / f for f in files if f.endswith(".py")]
+    return sorted(found)
 
 
 def _dotted(node) -> str:
