@@ -3,11 +3,9 @@ folder, found through SOCIALPOSE_ZOO_PATH, used as zoo:NAME by predict, evaluate
 `socialpose zoo`. The zoo distribution must be installed (requirements-dev.txt: -e plugins/zoo)."""
 
 import json
-import os
-import subprocess
-import sys
 from importlib import metadata
 
+import inprocess_cli as inprocess
 import numpy as np
 import pytest
 import typer
@@ -54,18 +52,15 @@ def on_path(zoo, monkeypatch):
     return zoo
 
 
-def cli(*args, **env):
-    return subprocess.run([sys.executable, "-m", "socialpose_core.cli", *args], capture_output=True, text=True,
-                          env={**os.environ, **env}, timeout=300)
-
-
 def test_an_unconverged_model_is_refused_without_the_flag(run, tmp_path):
     with pytest.raises(ZooError, match="budget 'smoke', not 'converge'.*--allow-unconverged"):
         zoo_build.build_entry(run / "pose", NAME, zoo_dir=tmp_path, command=COMMAND)
-    script = subprocess.run([sys.executable, "-m", "socialpose_zoo.build", str(run / "pose"), "--name", NAME,
-                             "--command", COMMAND, "--zoo-dir", str(tmp_path)], capture_output=True, text=True,
-                            timeout=300)
-    assert script.returncode == 2 and script.stderr.startswith("error: ") and "--allow-unconverged" in script.stderr
+    from socialpose_zoo.command import build
+
+    script = typer.Typer(add_completion=False)  # what `python -m socialpose_zoo.build` runs (typer.run), here
+    script.command()(build)
+    done = CliRunner().invoke(script, [str(run / "pose"), "--name", NAME, "--command", COMMAND, "--zoo-dir", str(tmp_path)])
+    assert done.exit_code == 2 and done.stderr.startswith("error: ") and "--allow-unconverged" in done.stderr
     assert not list(tmp_path.iterdir())
 
 
@@ -169,7 +164,8 @@ def test_the_list_marks_stale_and_unconverged_entries(zoo, tmp_path, monkeypatch
 
 
 def test_the_zoo_command_comes_from_the_plugin(on_path):
-    listed = cli("zoo", **{ZOO_PATH_ENV: str(on_path)})  # registered through register_commands, as any plugin's
+    # registered through register_commands, as any plugin's commands are (inprocess_cli: as main() does)
+    listed = inprocess.socialpose("zoo", env={ZOO_PATH_ENV: str(on_path)})
     assert listed.returncode == 0, listed.stderr
     assert NAME in listed.stdout and "unconverged" in listed.stdout
 
