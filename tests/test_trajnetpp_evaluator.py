@@ -329,14 +329,16 @@ def _official_types() -> dict:
 def _agreement(ours: dict, official: dict) -> tuple[float, float]:
     """The share of scenes of the same type, and of interacting scenes of the same subtypes."""
     same = [ours[sid][0] == t for sid, (t, _) in official.items()]
-    interacting = [sorted(ours[sid][1]) == sorted(sub) for sid, (t, sub) in official.items() if ours[sid][0] == t == 3]
+    interacting = [sorted(ours[sid][1]) == sorted(sub) for sid, (t, sub) in official.items()
+                   if ours[sid][0] == t == 3]
     return sum(same) / len(same), sum(interacting) / len(interacting)
 
 
 def _our_types(ids) -> dict:
     from socialpose_core.datasets.tracks import categorise_trajectory
 
-    scenes = {s.meta.scene_id: s for s in trajnetpp.load(str(CATEGORISED), {"val_fraction": "0", "test_fraction": "0"}).train}
+    loaded = trajnetpp.load(str(CATEGORISED), {"val_fraction": "0", "test_fraction": "0"})
+    scenes = {s.meta.scene_id: s for s in loaded.train}
     types = {}
     for sid in ids:
         kind, subtypes = categorise_trajectory(scenes[sid].traj, scenes[sid].valid, OBS)

@@ -59,7 +59,8 @@ def test_an_unconverged_model_is_refused_without_the_flag(run, tmp_path):
 
     script = typer.Typer(add_completion=False)  # what `python -m socialpose_zoo.build` runs (typer.run), here
     script.command()(build)
-    done = CliRunner().invoke(script, [str(run / "pose"), "--name", NAME, "--command", COMMAND, "--zoo-dir", str(tmp_path)])
+    args = [str(run / "pose"), "--name", NAME, "--command", COMMAND, "--zoo-dir", str(tmp_path)]
+    done = CliRunner().invoke(script, args)
     assert done.exit_code == 2 and done.stderr.startswith("error: ") and "--allow-unconverged" in done.stderr
     assert not list(tmp_path.iterdir())
 

@@ -36,7 +36,8 @@ import numpy as np
 
 from socialpose_core.datasets import DataError, DatasetSpec, option_bool
 from socialpose_core.datasets.cache import Problems, cached_load, skip_bad_option
-from socialpose_core.datasets.reader_checks import EXACT_INT, PIXEL_LIMIT, json_number, json_numbers, load_json, number, within
+from socialpose_core.datasets.reader_checks import (EXACT_INT, PIXEL_LIMIT, json_number, json_numbers, load_json,
+                                                    number, within)
 from socialpose_core.datasets.tracks import Tracks, splits_dataset, tracks_to_scenes
 from socialpose_core.scene import Dataset, Protocol
 from socialpose_core.skeletons import Skeleton, _limb_subsets, register_skeleton
