@@ -9,7 +9,8 @@ from inprocess_cli import socialpose
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    trained = socialpose("train", "--budget", "smoke", "--out", str(root), "--name", "r")
+    trained = socialpose("train", "--budget", "smoke", "--out", str(root), "--name", "r", "--data-opt", "train=48",
+                         "--data-opt", "val=16", "--data-opt", "test=16")
     assert trained.returncode == 0, trained.stderr
     return root / "r"
 
