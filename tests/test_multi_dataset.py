@@ -176,5 +176,5 @@ def test_a_reader_option_resamples_to_one_protocol_and_a_poseless_part_makes_the
     assert "(9 + 12 steps at 2.5 fps, m) and --data csv:" in line and "(8 + 12 steps at 2.5 fps, m)" in line
     result = invoke(*two, "--data-opt", "2.obs=9", "--max-steps", "1")
     assert result.exit_code == 0, result.output
-    said = result.output.replace("\n", "")  # rich wraps long lines
-    assert f"csv:{table} has no 3d pose: training the trajectory-only model alone" in said
+    said = "".join(result.output.split())  # rich wraps long lines, at a space or inside a long path
+    assert "".join(f"csv:{table} has no 3d pose: training the trajectory-only model alone".split()) in said

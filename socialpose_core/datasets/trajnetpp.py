@@ -23,6 +23,7 @@ A missing val (and a missing test) split is taken from train's scenes with a fix
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
@@ -287,12 +288,15 @@ class _File:
             for idx, v in vis:
                 if len(v) == j:
                     self.visible[idx] = v
-        # index: frame -> row indices, (ped, frame) -> row
+        # index: frame -> row indices, (ped, frame) -> row; each row's pedestrian as a number (first seen first)
         self.by_frame: dict[float, list[int]] = {}
         self.by_ped: dict = {}
+        self.ped_number: dict[str, int] = {}
         for i, (f, p) in enumerate(zip(frames, peds)):
             self.by_frame.setdefault(f, []).append(i)
             self.by_ped.setdefault(_key(p), {})[f] = i
+            self.ped_number.setdefault(_key(p), len(self.ped_number))
+        self.row_ped = np.asarray([self.ped_number[_key(p)] for p in peds], dtype=np.int64)
 
     def _pose(self, row: dict, where: str, problems: Problems):
         fields: dict[str, dict[int, object]] = {}
@@ -443,20 +447,10 @@ class _Reader:
             step = (grid[1] - grid[0]) if len(grid) > 1 else max((e - s) / max(L - 1, 1), 1.0)
             if len(grid) < L:
                 grid = grid + [grid[-1] + step * (k + 1) for k in range(L - len(grid))]
-            # neighbours: pedestrians with a row at a grid frame, in file order
-            ped_rows: dict[str, dict[int, int]] = {}
-            for t, fr in enumerate(grid):
-                for i in f.by_frame.get(fr, ()):
-                    ped_rows.setdefault(_key(f.peds[i]), {})[t] = i
-            pk = _key(row["p"])
-            order = [pk] + [k for k in ped_rows if k != pk]
-            n = len(order)
+            rows_idx = self._scene_rows(f, grid, f.ped_number[_key(row["p"])])
+            n = len(rows_idx)
             traj = np.zeros((n, L, 2), np.float32)
             valid = np.zeros((n, L), bool)
-            rows_idx = np.full((n, L), -1, np.int64)
-            for a, k in enumerate(order):
-                for t, i in ped_rows.get(k, {}).items():
-                    rows_idx[a, t] = i
             has = rows_idx >= 0
             traj[has] = f.xy[rows_idx[has]]
             valid[has] = True
@@ -498,6 +492,25 @@ class _Reader:
             info = {"id": row["id"], "fps": row["fps"] or FPS, "tag": row["tag"], "where": where,
                     "pose2d_scale": row["pose2d_scale"], "stem": path.stem}
             out.append((arrays, info))
+        return out
+
+    @staticmethod
+    def _scene_rows(f: _File, grid: list, primary: int) -> np.ndarray:
+        """[agents, steps]: the track row of each agent at each grid frame (-1: none). The agents: the
+        primary (its pedestrian number), then every pedestrian with a row at a grid frame, in the
+        order their first row appears (frame by frame, in file order)."""
+        per_frame = [f.by_frame.get(fr, ()) for fr in grid]
+        counts = [len(r) for r in per_frame]
+        rows = np.fromiter(itertools.chain.from_iterable(per_frame), np.int64, sum(counts))
+        steps = np.repeat(np.arange(len(grid)), counts)
+        peds = f.row_ped[rows]
+        numbers, first = np.unique(peds, return_index=True)
+        others = numbers[np.argsort(first)]
+        order = np.concatenate([[primary], others[others != primary]])
+        agent = np.empty(int(order.max()) + 1, np.int64)
+        agent[order] = np.arange(len(order))
+        out = np.full((len(order), len(grid)), -1, np.int64)
+        out[agent[peds], steps] = rows  # one row per pedestrian and frame (_File refuses a second)
         return out
 
     def build(self, raw: list[tuple[dict, dict]], fps: float) -> list[Scene]:
