@@ -13,6 +13,11 @@ table its own budget. The figures are copied to benchmarks/paper_tables/.
 Data: ``synthetic`` is the built-in crowd; ``bandai`` the real Bandai-Namco walks
 (../shared/data/bandai-motion-2-train, split by clip). Where the paper's dataset is not here
 (ACTEV, JRDB, Urban) the experiment marks its table as a stand-in.
+
+Bandai's ``main`` table is not run: it is pose_gain.md's trajectory-only and 3D-pose rows at budget
+converge (the models ``socialpose experiment main`` would train: the same data, split, budget and
+seeds), laid out as the paper's table, so this report changes whenever those rows do: rewrite it
+(``--report-only``) after pose_gain.py's.
 """
 
 from __future__ import annotations
@@ -42,9 +47,9 @@ FIGURES = HERE / "paper_tables"
 BACKBONE = "autobots"
 MAIN_BACKBONES = {
     "synthetic": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm,autobots",
-    "bandai": "constant_velocity,vanilla_lstm,social_lstm,directional_lstm,dir_social_lstm,social_gan,"
-              "directional_gan,eqmotion,social_transmotion,autobots",
 }
+# tables laid out from another benchmark's rows instead of run (module docstring)
+FROM_POSE_GAIN = {"bandai": {"main"}}
 # no figure of its own: the step times it refers to are speed.md's rows
 MACHINE_NOTE = (
     "Each table names the backbone it ran on (`--backbone`, default AutoBots, the paper's analysis backbone) and "
@@ -81,6 +86,55 @@ def run_table(name: str, data_key: str, budget: str, say, backbone=None, options
             "stand_in": info["stand_in"], "dataset": info["dataset"], "protocol": info["protocol"],
             "models": {k: {"steps": v["steps"], "train_seconds": v["train_seconds"], "cached": v["cached"]}
                        for k, v in info["models"].items()}}
+
+
+def main_from_pose_gain() -> list[str]:
+    """Bandai's ``main`` section: pose_gain.md's current converge rows in the paper's layout."""
+    import pose_gain
+    import stats
+    from socialpose_experiments import EXPERIMENTS
+    from socialpose_experiments.accuracy import PAPER_MAIN, PAPER_ORDER
+    from socialpose_experiments.common import POSE_TEXT, display, markdown_table
+
+    rows = Rows("pose_gain-converge").current()
+    found = pose_gain.collect(rows)
+    ours, used = [], {}
+
+    def mean(seeds, metric):
+        return stats.mean_text(stats.bootstrap_mean([r["groups"][metric] for _, r in sorted(seeds.items())]))
+
+    for name in ("constant_velocity", *PAPER_ORDER):
+        variants = found.get((pose_gain.BANDAI, name), {})
+        for variant in ("none",) if name == "constant_velocity" else ("none", "3d"):
+            seeds = variants.get(variant)
+            if not seeds:
+                continue
+            used.update({f"{pose_gain.BANDAI}/{name}/{variant}/seed{s}": rows[f"{pose_gain.BANDAI}/{name}/{variant}/seed{s}"]
+                         for s in seeds})
+            label = display(name) if variant == "none" else f"{display(name)} + Pose encoder (ours)"
+            gains = "–"
+            if variant != "none" and variants.get("none"):
+                gains = " / ".join(stats.gain_text(stats.bootstrap_gain(*pose_gain.paired(seeds, variants["none"], m)))
+                                   for m in ("ade", "fde"))
+            ours.append([label, POSE_TEXT[variant], f"{mean(seeds, 'ade')} / {mean(seeds, 'fde')}", str(len(seeds)),
+                         gains])
+    if not ours:
+        return []
+    any_row = next(iter(used.values()))
+    return [f"### main — {EXPERIMENTS['main'].paper}", "",
+            "**From pose_gain.md's rows**, not trained again: each backbone's trajectory-only and 3D-pose models at "
+            "budget `converge` (until validation ADE stops improving; 'capped' rows are marked there), the models "
+            "`socialpose experiment main --data bvh:../shared/data/bandai-motion-2-train --budget converge` would "
+            f"train, scored on all {any_row['test_scenes']} test scenes of {len(any_row['groups']['ade'])} held-out "
+            "clips. ADE / FDE: the mean over the seeds measured, with its 95 % bootstrap interval over clips and "
+            "seeds; gain: paired by seed and clip, 'yes' where its whole interval is below 0 (benchmarks/stats.py). "
+            "A backbone without rows yet is not listed (pose_gain.md says which rows are still to measure).", "",
+            *provenance(used), "",
+            "#### Ours", "",
+            markdown_table(["Model", "Input Modality", "Bandai ADE / FDE", "seeds", "gain ADE / FDE"], ours), "",
+            "#### The paper's table (for its layout; its numbers, on its data)", "",
+            markdown_table(["Model", "Input Modality", "JTA ADE/FDE", "Human3.6M ADE/FDE", "Urban ADE/FDE"], PAPER_MAIN),
+            "", "Table \"Quantitative results\" of the paper (ground-truth 3D pose, metres).", ""]
 
 
 def _body(report: str, data_key: str, name: str) -> str:
@@ -148,6 +202,9 @@ def write(rows: Rows, budget_default: str):
         lines += [f"## Data: {data_key}", ""]
         for name in EXPERIMENTS:
             key = f"{data_key}/{name}"
+            if name in FROM_POSE_GAIN.get(data_key, ()):
+                lines += main_from_pose_gain()
+                continue
             r = rows.rows.get(key)
             if r is None:
                 if name not in NOT_FOR.get(data_key, {}):
@@ -172,7 +229,7 @@ def write(rows: Rows, budget_default: str):
 
 
 def table_options(name: str, data_key: str, given: dict) -> dict | None:
-    defaults = {"backbones": MAIN_BACKBONES[data_key]} if name == "main" else {}
+    defaults = {"backbones": MAIN_BACKBONES[data_key]} if name == "main" and data_key in MAIN_BACKBONES else {}
     return {**defaults, **given.get(name, {})} or None
 
 
@@ -202,6 +259,9 @@ def main(argv=None):
         for data_key in args.data or ["synthetic"]:
             for name in names:
                 if name in NOT_FOR.get(data_key, {}):
+                    continue
+                if name in FROM_POSE_GAIN.get(data_key, ()):
+                    print(f"{data_key}/{name}: laid out from pose_gain.md's rows (run benchmarks/pose_gain.py)")
                     continue
                 key, budget = f"{data_key}/{name}", own.get(name, args.budget)
                 same = rows.done(key) and rows.rows[key]["budget"] == budget and rows.rows[key].get("backbone") == args.backbone
