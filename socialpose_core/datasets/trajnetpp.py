@@ -292,11 +292,13 @@ class _File:
         self.by_frame: dict[float, list[int]] = {}
         self.by_ped: dict = {}
         self.ped_number: dict[str, int] = {}
+        row_ped = []
         for i, (f, p) in enumerate(zip(frames, peds)):
+            key = _key(p)
             self.by_frame.setdefault(f, []).append(i)
-            self.by_ped.setdefault(_key(p), {})[f] = i
-            self.ped_number.setdefault(_key(p), len(self.ped_number))
-        self.row_ped = np.asarray([self.ped_number[_key(p)] for p in peds], dtype=np.int64)
+            self.by_ped.setdefault(key, {})[f] = i
+            row_ped.append(self.ped_number.setdefault(key, len(self.ped_number)))
+        self.row_ped = np.asarray(row_ped, dtype=np.int64)
 
     def _pose(self, row: dict, where: str, problems: Problems):
         fields: dict[str, dict[int, object]] = {}
