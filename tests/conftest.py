@@ -21,7 +21,7 @@ import pytest
 import torch
 
 torch.set_num_threads(1)
-# runs skip their PNGs (2-4 s each, matplotlib's import and Agg), here and in the processes tests
+# runs skip their PNGs (5 s of a 13 s smoke run, matplotlib's import and Agg), here and in the processes tests
 # start; the tests of the figures turn them on (engine/report.py, figures_wanted)
 os.environ["SOCIALPOSE_FIGURES"] = "off"
 

@@ -2,8 +2,8 @@
 
 ``torch.optim.Adam.step`` imports ``torch._dynamo`` on every call (to mark graph breaks for
 ``torch.compile``), and ``zero_grad``, ``add_param_group``, ``state_dict`` and ``load_state_dict``
-import it once to wrap themselves in ``torch._dynamo.disable``. That import takes 2-5 s on our
-2-core CPUs, paid by every process that trains, and socialpose never compiles. This ``Adam`` runs
+import it once to wrap themselves in ``torch._dynamo.disable``. That import took 4.5 s on the 2-core
+Intel Xeon beside two jobs, paid by every process that trains, and socialpose never compiles. This ``Adam`` runs
 the very functions those wrappers call (``inspect.unwrap``): the same arithmetic, state and
 checkpoint format, bit for bit (tests/test_optim.py). Where a torch version lacks the wrapper, its
 own method is used.

@@ -88,7 +88,7 @@ FIGURES_ENV = "SOCIALPOSE_FIGURES"
 
 def figures_wanted() -> bool:
     """Whether runs draw their PNGs: not where ``$SOCIALPOSE_FIGURES`` is off (or 0, false, no).
-    Drawing costs 2-4 s a run on our CPUs (matplotlib's import and Agg), more than a smoke training:
+    Drawing took 5.1 s of a 12.9 s smoke training run (matplotlib's import and Agg; Intel Xeon, beside two jobs):
     headless batch jobs and the test suite skip it."""
     return os.environ.get(FIGURES_ENV, "").strip().lower() not in ("off", "0", "false", "no")
 
