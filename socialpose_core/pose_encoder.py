@@ -55,14 +55,18 @@ class PoseEncoderConfig:
 
 def sinusoidal_encoding(length: int, dim: int) -> torch.Tensor:
     """[length, dim] sin/cos encoding of Vaswani et al.: PE[t, 2i] = sin(t / 10000^(2i/D)),
-    PE[t, 2i+1] = cos(t / 10000^(2i/D)). The paper's eq. 1 prints sin((t/10000)^(d/D)), a typo."""
-    t = torch.arange(length, dtype=torch.float32)[:, None]
-    i = torch.arange(0, dim, 2, dtype=torch.float32)
+    PE[t, 2i+1] = cos(t / 10000^(2i/D)). The paper's eq. 1 prints sin((t/10000)^(d/D)), a typo.
+
+    Computed on the CPU, then moved to the default device: under ``torch.device("meta")`` (the
+    checkpoint's shape probe) the first ``arange`` would import torch._dynamo, 4.7 s.
+    """
+    t = torch.arange(length, dtype=torch.float32, device="cpu")[:, None]
+    i = torch.arange(0, dim, 2, dtype=torch.float32, device="cpu")
     angle = t / torch.pow(10000.0, i / dim)
-    pe = torch.zeros(length, dim)
+    pe = torch.zeros(length, dim, device="cpu")
     pe[:, 0::2] = torch.sin(angle)
     pe[:, 1::2] = torch.cos(angle[:, : dim // 2])
-    return pe
+    return pe.to(torch.get_default_device())
 
 
 class SelfAttention(nn.Module):

@@ -5,9 +5,11 @@ warm-starts a pose model (function-preserving widening).
 """
 
 import json
+import sys
 
 import attrs
 import pytest
+import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
@@ -84,3 +86,16 @@ def test_init_from_trajectory_only_into_pose_is_the_one_exception(tmp_path):
         train(attrs.evolve(warm, init_from=str(pose_ck)), scenes, tmp_path / "again")
     with pytest.raises(ConfigError, match="vanilla_lstm with pose none.*social_lstm with pose 3d"):
         train(smoke_config("social_lstm", "3d", max_steps=2, init_from=str(base.best_path)), scenes, tmp_path / "other")
+
+
+@pytest.mark.parametrize("backbone", ["autobots", "social_transmotion"])
+def test_loading_a_pose_checkpoint_fills_no_values_into_its_shape_probe(tmp_path, monkeypatch, backbone):
+    """The meta-device probe skips the random initialisers (xavier-normal, nn.Embedding) and the
+    time encoding is computed on the CPU: torch's meta ``normal_`` and ``arange`` would import
+    torch._dynamo (4.7 s on the first load in a process)."""
+    ck, config = _saved(tmp_path, backbone=backbone)
+    reference = make_model(config).state_dict()
+    monkeypatch.setitem(sys.modules, "torch._dynamo", None)  # `import torch._dynamo` now raises ImportError
+    _, model = ck.build_model()
+    loaded = model.state_dict()
+    assert loaded.keys() == reference.keys() and all(torch.equal(loaded[k], v) for k, v in reference.items())

@@ -112,8 +112,14 @@ def source_files():
             yield ".".join(parts[:-1] if parts[-1] == "__init__" else parts), path
 
 
-def imports(module: str, path: Path):
-    """(line, imported module) of every import in the file, relative ones resolved."""
+@functools.cache
+def imports(module: str, path: Path) -> tuple[tuple[int, str], ...]:
+    """(line, imported module) of every import in the file, relative ones resolved (parsed once a
+    file: the tests that add an import check the project again with one file replaced)."""
+    return tuple(_imports(module, path))
+
+
+def _imports(module: str, path: Path):
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):

@@ -7,8 +7,9 @@ that replaces the target atomically. Per model folder: ``best`` (best on validat
 two rolling ``last-<step>`` files.
 
 A loaded file is untrusted input: every metadata field is checked for its type and range, and the
-model its config describes is first built on the meta device (no memory) and compared with the
-stored weights, so a crafted width fails as a CheckpointError before anything big is allocated.
+model its config describes is first built on the meta device (no memory, and no values:
+``checkpoint_checks.shapes_only``) and compared with the stored weights, so a crafted width fails
+as a CheckpointError before anything big is allocated.
 Files of the first format (``socialpose-checkpoint-1``, whose checksum covers the tensors alone)
 still load: their metadata goes through the same checks, only an edit of it is not detected.
 The checks of the training state live in ``checkpoint_checks.py``. ``resolve_checkpoint_path``
@@ -194,7 +195,7 @@ class Checkpoint:
         state = self.model_state()
         budget = (2 * len(state) + 64, 2 * sum(t.numel() for t in state.values()) + (1 << 20))
         try:
-            with checks.registration_limit(*budget), torch.device("meta"), warnings.catch_warnings():
+            with checks.registration_limit(*budget), checks.shapes_only(), warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # a probe: torch's remarks on odd shapes are not the user's
                 probe = make_model(config)
         except checks.TooLarge as exc:

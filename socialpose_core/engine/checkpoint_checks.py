@@ -111,6 +111,32 @@ class TooLarge(Exception):
     pass
 
 
+# the in-place random initialisers nn.init and the modules' reset_parameters call
+RANDOM_INITIALISERS = frozenset({"normal_", "uniform_", "bernoulli_", "exponential_", "geometric_", "log_normal_",
+                                 "cauchy_", "random_"})
+
+
+@contextlib.contextmanager
+def shapes_only():
+    """Build modules on the meta device without filling in values: the random initialisers of a
+    meta tensor are skipped. A shape probe needs no values, and torch's meta ``normal_`` (xavier,
+    nn.Embedding) imports torch._dynamo on its first call in a process, 4.7 s."""
+    import torch
+    from torch.overrides import TorchFunctionMode
+
+    class SkipMetaInit(TorchFunctionMode):
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            kwargs = kwargs or {}
+            if getattr(func, "__name__", None) in RANDOM_INITIALISERS:  # nn.init's pass the tensor by name
+                tensor = args[0] if args else kwargs.get("tensor", kwargs.get("self"))
+                if getattr(tensor, "is_meta", False):
+                    return tensor
+            return func(*args, **kwargs)
+
+    with torch.device("meta"), SkipMetaInit():
+        yield
+
+
 @contextlib.contextmanager
 def registration_limit(max_tensors: int, max_values: int):
     """Raise TooLarge as soon as the modules built inside register more tensors or values than allowed."""
