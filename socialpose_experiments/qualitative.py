@@ -39,9 +39,11 @@ def _draw_pose(ax, scene, n, skeleton, kind, colour):
         xy = centre + 3.0 * pose[:, :2]
     else:  # one person height drawn as about 1.5 units of the trajectory, upright
         xy = centre + np.stack([pose[:, 0], -pose[:, 1]], -1) / scene.meta.pose2d_scale * 1.5
-    for a, b in skeleton.edge_indices:
-        if ok[a] and ok[b]:
-            ax.plot(xy[[a, b], 0], xy[[a, b], 1], color=colour, lw=0.8)
+    edges = np.array([(a, b) for a, b in skeleton.edge_indices if ok[a] and ok[b]], dtype=int).reshape(-1, 2)
+    if len(edges):  # one line, its bones apart by NaN breaks: a Line2D per bone made drawing the slowest part
+        bones = np.full((len(edges), 3, 2), np.nan)
+        bones[:, 0], bones[:, 1] = xy[edges[:, 0]], xy[edges[:, 1]]
+        ax.plot(bones[..., 0].ravel(), bones[..., 1].ravel(), color=colour, lw=0.8)
 
 
 def draw_scenes(pyplot, scenes, baseline, pose_model, path, title):
