@@ -321,10 +321,10 @@ def _backbones():
 @pytest.mark.parametrize("backbone", _backbones())
 def test_every_backbones_own_checkpoints_pass_the_checks(tmp_path, backbone):
     """The bounds refuse no real model: each backbone's smoke checkpoint loads, and at its full size
-    (built on the meta device) every integer setting lies within the bound its weights give."""
-    import torch
-
+    (built on the meta device, as the checkpoint's probe) every integer setting lies within the
+    bound its weights give."""
     from socialpose_core.engine.checkpoint import save_checkpoint
+    from socialpose_core.engine.checkpoint_checks import shapes_only
     from socialpose_core.engine.config import check_components, resolve_config
     from socialpose_core.plugins import get_manager
 
@@ -335,7 +335,7 @@ def test_every_backbones_own_checkpoints_pass_the_checks(tmp_path, backbone):
         assert Checkpoint(path).build_model()[0] == config
         full = attrs.evolve(resolve_config(get_manager().backbone(backbone), pose=pose, budget="paper"),
                             obs_len=9, pred_len=12, skeleton=config.skeleton)
-        with torch.device("meta"):
+        with shapes_only():
             shapes = [t.shape for t in make_model(full).state_dict().values() if t.numel()]
         check_components(full, trained=True, max_width=max([max(s) for s in shapes] + [4096]))
 

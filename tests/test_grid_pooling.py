@@ -176,7 +176,6 @@ def test_sparse_recurrence_shares_one_table_and_matches_dense_across_optimiser_s
         monkeypatch.setattr(GridPooling, "sparse", sparse)
         torch.manual_seed(4)
         pool = GridPooling("social", hidden=5, d_pose=3, out_dim=8, latent=4, n=6, cell_side=0.6)
-        opt = torch.optim.SGD(pool.parameters(), lr=0.1)
         grads, tables = [], []
         for update in range(2):
             for _ in range(2):  # two forward/backward passes before the update: the gradients add up
@@ -188,8 +187,10 @@ def test_sparse_recurrence_shares_one_table_and_matches_dense_across_optimiser_s
                         tables.append(pool._weights(pool.embedding[0].weight, 6 * 6 * pool.channels)[0])
                 (out ** 2).sum().backward()
             grads.append(pool.embedding[0].weight.grad.clone())
-            opt.step()
-            opt.zero_grad()
+            with torch.no_grad():  # an SGD step in place (torch.optim's first one imports torch._dynamo, seconds)
+                for p in pool.parameters():
+                    p -= 0.1 * p.grad
+                    p.grad = None
         runs[sparse] = grads
         if sparse:
             per_update = 2 * steps
