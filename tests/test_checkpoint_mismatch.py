@@ -99,3 +99,19 @@ def test_loading_a_pose_checkpoint_fills_no_values_into_its_shape_probe(tmp_path
     _, model = ck.build_model()
     loaded = model.state_dict()
     assert loaded.keys() == reference.keys() and all(torch.equal(loaded[k], v) for k, v in reference.items())
+
+
+def test_the_shape_probe_skips_every_initialiser_without_importing_torch_dynamo(monkeypatch):
+    from socialpose_core.engine.checkpoint_checks import shapes_only
+
+    monkeypatch.setitem(sys.modules, "torch._dynamo", None)
+    init = torch.nn.init
+    with shapes_only():
+        tensors = [torch.empty(6, 4) for _ in range(8)]
+        for fill, t in zip([init.xavier_normal_, init.eye_, init.trunc_normal_, init.orthogonal_, init.kaiming_normal_,
+                            init.normal_, init.uniform_, init.zeros_], tensors):
+            assert fill(t) is t
+        modules = [torch.nn.Embedding(5, 3), torch.nn.Linear(4, 2), torch.nn.LSTM(4, 8), torch.nn.LayerNorm(3)]
+    assert all(t.is_meta and t.shape == (6, 4) for t in tensors)
+    assert all(p.is_meta for m in modules for p in m.parameters())
+    assert torch.nn.Linear(2, 2).weight.device.type == "cpu"  # only inside

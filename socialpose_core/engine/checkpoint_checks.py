@@ -111,24 +111,28 @@ class TooLarge(Exception):
     pass
 
 
-# the in-place random initialisers nn.init and the modules' reset_parameters call
-RANDOM_INITIALISERS = frozenset({"normal_", "uniform_", "bernoulli_", "exponential_", "geometric_", "log_normal_",
-                                 "cauchy_", "random_"})
+# the tensor methods that fill a tensor in place at random (what nn.init's functions call)
+RANDOM_FILLS = frozenset({"normal_", "uniform_", "bernoulli_", "exponential_", "geometric_", "log_normal_",
+                          "cauchy_", "random_"})
 
 
 @contextlib.contextmanager
 def shapes_only():
-    """Build modules on the meta device without filling in values: the random initialisers of a
-    meta tensor are skipped. A shape probe needs no values, and torch's meta ``normal_`` (xavier,
-    nn.Embedding) imports torch._dynamo on its first call in a process, 4.7 s."""
+    """Build modules on the meta device without filling in values: nn.init's functions and the
+    random fills are skipped on a meta tensor. A shape probe needs no values, and torch's meta
+    ``normal_`` (xavier, nn.Embedding) and ``eye_`` import torch._dynamo on their first call in a
+    process, 4.7 s."""
     import torch
     from torch.overrides import TorchFunctionMode
 
     class SkipMetaInit(TorchFunctionMode):
         def __torch_function__(self, func, types, args=(), kwargs=None):
             kwargs = kwargs or {}
-            if getattr(func, "__name__", None) in RANDOM_INITIALISERS:  # nn.init's pass the tensor by name
-                tensor = args[0] if args else kwargs.get("tensor", kwargs.get("self"))
+            initialiser = getattr(func, "__module__", None) == "torch.nn.init"
+            if func is torch.eye and "out" in kwargs:  # nn.init.eye_ fills its tensor through torch.eye
+                initialiser, args = True, (kwargs["out"],)
+            if initialiser or getattr(func, "__name__", None) in RANDOM_FILLS:
+                tensor = args[0] if args else kwargs.get("tensor", kwargs.get("self"))  # nn.init's: by name
                 if getattr(tensor, "is_meta", False):
                     return tensor
             return func(*args, **kwargs)
