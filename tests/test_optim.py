@@ -35,7 +35,8 @@ def test_the_same_weights_and_state_as_torchs_adam():
         for x, y in zip(ours.parameters(), theirs.parameters()):
             assert torch.equal(x, y), options
         ours_state, theirs_state = our_optimiser.state_dict(), their_optimiser.state_dict()
-        assert ours_state["param_groups"] == theirs_state["param_groups"]
+        settings = lambda groups: [{k: v for k, v in g.items() if k != "foreach"} for g in groups]  # noqa: E731
+        assert settings(ours_state["param_groups"]) == settings(theirs_state["param_groups"])
         for key, value in theirs_state["state"].items():
             for name, tensor in value.items():
                 assert torch.equal(ours_state["state"][key][name], tensor), (key, name)
@@ -60,3 +61,11 @@ def test_training_with_it_does_not_import_torch_dynamo(monkeypatch):
     optimiser.step()
     scheduler.step()
     optimiser.load_state_dict(optimiser.state_dict())
+
+
+def test_it_steps_every_parameter_at_once_to_the_same_values():
+    ours, our_optimiser = _train(Adam, 8, weight_decay=0.1)
+    loop, _ = _train(torch.optim.Adam, 8, weight_decay=0.1, foreach=False)
+    assert [g["foreach"] for g in our_optimiser.param_groups] == [True]
+    assert all(torch.equal(x, y) for x, y in zip(ours.parameters(), loop.parameters()))
+    assert Adam(torch.nn.Linear(2, 2).parameters(), fused=True).param_groups[0]["foreach"] is False
