@@ -128,7 +128,7 @@ def _seq_key(p: Path):
 
 def parse_matrix(path: Path, problems: Problems) -> np.ndarray:
     """The annotation matrix [R, 10] as float64, rows checked; bad rows raise or are skipped."""
-    data = load_json(path, f"a list of rows {COLUMNS}")
+    data = load_json(path, f"a list of rows {COLUMNS}", ints_as_floats=True)  # a float64 matrix below
     if not isinstance(data, list):
         raise DataError(f"{path}: expected a JSON list of rows {COLUMNS}, got {type(data).__name__}")
     try:

@@ -10,7 +10,8 @@ survive the float32 cast of a scene.
   also split on U+2028, form feeds and other characters that editors do not show as line breaks);
 - ``load_json``: a JSON file as Python data; an integer literal too long for a float64 becomes
   ``inf`` (refused by the readers' range checks, never an OverflowError), deep nesting and syntax
-  errors become one DataError line with the file and line;
+  errors become one DataError line with the file and line; ``ints_as_floats`` reads every integer
+  as a float (JTA, whose matrix is float64 anyway);
 - ``COORD_LIMIT`` / ``PIXEL_LIMIT`` / ``within``: positions and keypoints of at most 1e5 m or
   4e5 px in magnitude (2D keypoints of a joint just in front of a camera reach 1e5 px). A scene
   refuses coordinates beyond ``scene.MAX_COORD`` (1e6) with a SceneError that names no file, and
@@ -84,11 +85,13 @@ def _int_or_float(literal: str):
     return int(literal) if len(literal.lstrip("-")) < 19 else float(literal)
 
 
-def load_json(path: Path, expected: str):
-    """Python data of a JSON file; ``expected`` says what the file should hold, for the error line."""
+def load_json(path: Path, expected: str, ints_as_floats: bool = False):
+    """Python data of a JSON file; ``expected`` says what the file should hold, for the error line.
+    ``ints_as_floats``: every integer literal read as a float (for a reader that converts them all
+    to float64 anyway: a third faster than the check of each literal's length)."""
     text = read_text(path, f"JSON: {expected}")
     try:
-        return json.loads(text, parse_int=_int_or_float)
+        return json.loads(text, parse_int=float if ints_as_floats else _int_or_float)
     except json.JSONDecodeError as e:
         raise DataError(f"{path}:{e.lineno}: not valid JSON ({e.msg} at column {e.colno}); "
                         f"expected {expected}") from None
