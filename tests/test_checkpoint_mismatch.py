@@ -90,7 +90,7 @@ def test_init_from_trajectory_only_into_pose_is_the_one_exception(tmp_path):
 
 @pytest.mark.parametrize("backbone", ["autobots", "social_transmotion"])
 def test_loading_a_pose_checkpoint_fills_no_values_into_its_shape_probe(tmp_path, monkeypatch, backbone):
-    """The meta-device probe skips the random initialisers (xavier-normal, nn.Embedding) and the
+    """The meta-device probe skips nn.init's initialisers (xavier-normal, nn.Embedding) and the
     time encoding is computed on the CPU: torch's meta ``normal_`` and ``arange`` would import
     torch._dynamo (4.7 s on the first load in a process)."""
     ck, config = _saved(tmp_path, backbone=backbone)
