@@ -54,6 +54,7 @@ class TrainDefaults:
     lr: float = 1e-3
     lr_step: int = 10  # epochs between learning-rate decays
     lr_gamma: float = 0.5
+    lr_decays: Optional[int] = None  # decays after which the rate stays (a MultiStepLR's milestones); None: no end
     batch_size: int = 32
     epochs: int = 50
     weight_decay: float = 0.0

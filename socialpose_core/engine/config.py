@@ -46,6 +46,7 @@ class TrainConfig:
     lr: float = 1e-3
     lr_step: int = 10
     lr_gamma: float = 0.5
+    lr_decays: Optional[int] = None  # the rate stays after this many decays; None: it keeps decaying
     batch_size: int = 32
     eval_batch_size: int = 64
     weight_decay: float = 0.0
@@ -189,6 +190,7 @@ _FIELDS = {
     "lr": _number(0),
     "lr_step": _integer(1),
     "lr_gamma": _number(0, above=True),
+    "lr_decays": _integer(0, optional=True),
     "batch_size": _integer(1),
     "eval_batch_size": _integer(1),
     "weight_decay": _number(0),
@@ -308,8 +310,8 @@ def resolve_config(backbone_cls, pose: str = "none", budget: str = "small", gpu:
     batch_size = d.gpu_batch_size if gpu and d.gpu_batch_size else d.batch_size
     values = dict(
         backbone=backbone_cls.name, pose=pose, budget=budget,
-        epochs=d.epochs, lr=d.lr, lr_step=d.lr_step, lr_gamma=d.lr_gamma, batch_size=batch_size,
-        weight_decay=d.weight_decay, grad_clip=d.grad_clip, warmup_steps=d.warmup_steps,
+        epochs=d.epochs, lr=d.lr, lr_step=d.lr_step, lr_gamma=d.lr_gamma, lr_decays=d.lr_decays,
+        batch_size=batch_size, weight_decay=d.weight_decay, grad_clip=d.grad_clip, warmup_steps=d.warmup_steps,
         max_steps=b.max_steps, max_train=b.max_train, max_val=b.max_val, max_test=b.max_test,
         patience=b.patience, max_seconds=b.max_seconds,
     )

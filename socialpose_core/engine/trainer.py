@@ -481,8 +481,9 @@ def _train(config: TrainConfig, scenes: dict[str, list], out_dir, resume, progre
             state["epoch"] += 1
             state["batch"] = 0
             read_losses()  # no checkpoint of a run whose loss is already NaN
-            for s in schedulers:
-                s.step()
+            if config.lr_decays is None or state["epoch"] <= config.lr_step * config.lr_decays:
+                for s in schedulers:
+                    s.step()
             if interval is None:
                 validate()
             save("last")

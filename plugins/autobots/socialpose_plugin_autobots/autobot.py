@@ -517,15 +517,15 @@ class AutoBots(Backbone):
     width_field = "hidden"
     # the smoke model keeps the 128 width (the contract checks model_width) and shrinks the rest
     smoke_config = {"heads": 4, "tx_hidden": 64, "temporal_depth": 1, "decoder_layers": 1, "modes": 3, "dropout": 0.0}
-    # lr 7.5e-4, x0.5 every 10 epochs, batch 64: paper §IV-D (README.md:54 ``--learning-rate 0.00075
-    # --learning-rate-sched 10 20 30 40 50 --batch-size 64``, train.py:41 gamma 0.5: the reference stops
-    # decaying after epoch 50, a step decay here keeps halving); epochs 150: process_args.py:50 (the
+    # lr 7.5e-4, x0.5 every 10 epochs up to epoch 50, batch 64: paper §IV-D, README.md:54
+    # ``--learning-rate 0.00075 --learning-rate-sched 10 20 30 40 50 --batch-size 64``, train.py:41
+    # (MultiStepLR, gamma 0.5: five decays, then 2.3e-5 to the end); epochs 150: process_args.py:50 (the
     # command leaves it); clip 5: process_args.py:49, train.py:313; no weight decay: train.py:39-40.
     # warm-up 500 steps: ours (the reference has none): at 7.5e-4 from the first step the post-norm
     # encoder's output collapsed to one vector for every scene within 50 steps on Bandai (4 observed
     # steps, one walker: the positions differ by 5 cm across scenes), a blind model worse than
     # constant velocity (docs/backbones_attention.md)
-    train_defaults = TrainDefaults(lr=7.5e-4, lr_step=10, lr_gamma=0.5, batch_size=64, epochs=150,
+    train_defaults = TrainDefaults(lr=7.5e-4, lr_step=10, lr_gamma=0.5, lr_decays=5, batch_size=64, epochs=150,
                                    weight_decay=0.0, grad_clip=5.0, warmup_steps=500)
     description = "AutoBot-Joint: temporal + social attention, learned-query decoder, K scene-level modes"
 
