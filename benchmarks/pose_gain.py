@@ -44,6 +44,11 @@ VARIANTS = {
     "3d": ("3d", {BANDAI: {}, "synthetic": {}}),
 }
 VARIANT_LABEL = {"none": "traj. only", "2d": "+ 2D", "2d-first": "+ 2D (camera from the first position)", "3d": "+ 3D"}
+# min_ade / min_fde: the best of a K-mode model's modes (rows measured before 2026-12-18 lack them)
+METRICS = ("ade", "fde", "min_ade", "min_fde")
+# Bandai's clips are named for their motion (dataset-2_walk-turn-left_active_023): the turns come at a
+# set distance from the start, left or right, which the observed steps alone do not tell
+MOTIONS = ("walk", "walk-turn-left", "walk-turn-right")
 DEFAULT_BUDGET = "converge"
 DEFAULT_SEEDS = "0,1,2"
 
@@ -56,7 +61,7 @@ def measure(backbone: str, variant: str, label: str, budget: str, seed: int, roo
     data, options = DATASETS[label]
     pose, extra = VARIANTS[variant]
     return measure_model(backbone, pose, data, {**options, **extra[label]}, budget, seed, root,
-                         name=f"{backbone}-{variant}-seed{seed}", row_minutes=row_minutes)
+                         name=f"{backbone}-{variant}-seed{seed}", metrics=METRICS, row_minutes=row_minutes)
 
 
 # -- the table ---------------------------------------------------------------------------------
@@ -123,6 +128,32 @@ def table(rows: dict) -> list[str]:
     return lines
 
 
+def motion_of(clip: str) -> str:
+    parts = clip.split("_")
+    return parts[1] if len(parts) > 1 else clip
+
+
+def by_motion(rows: dict) -> list[str]:
+    """Bandai's ADE per motion (its clips' groups), and a K-mode model's best of K where its rows hold it."""
+    lines = ["| backbone | variant | seeds | " + " | ".join(f"{m} ADE" for m in MOTIONS) + " | best of K ADE / FDE |",
+             "|---|---|---|" + "---|" * (len(MOTIONS) + 1)]
+    for (data, backbone), variants in sorted(collect(rows).items(), key=order):
+        if data != BANDAI or backbone == "constant_velocity":
+            continue
+        for variant, seeds in sorted(variants.items(), key=lambda item: list(VARIANTS).index(item[0])):
+            per_seed = [r["groups"]["ade"] for _, r in sorted(seeds.items())]
+            cells = [stats.mean_text(stats.bootstrap_mean([{c: v for c, v in g.items() if motion_of(c) == m}
+                                                           for g in per_seed])) for m in MOTIONS]
+            best = [r for _, r in sorted(seeds.items()) if "min_ade" in r.get("groups", {}) and r.get("modes", 1) > 1]
+            best_text = "–" if not best else " / ".join(
+                stats.mean_text(stats.bootstrap_mean([r["groups"][m] for r in best])) for m in ("min_ade", "min_fde"))
+            if best:
+                best_text += f" ({len(best)} seed{'s' * (len(best) > 1)}, K {best[0]['modes']})"
+            lines.append(f"| {backbone} | {VARIANT_LABEL[variant]} | {len(seeds)} | " + " | ".join(cells) +
+                         f" | {best_text} |")
+    return lines if len(lines) > 2 else []
+
+
 def stops(rows: dict) -> list[str]:
     """How each trained model stopped: per (data, backbone, variant), its seeds' stop reasons and steps."""
     lines = ["| data | backbone | variant | budget | per seed: how it stopped, optimiser steps, wall time |",
@@ -166,15 +197,21 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "a scene and no interaction. The paper's claim that pose makes AutoBots the best is made on JTA's crowds; "
         "in its own Human3.6M column (ADE/FDE, one prediction) EqMotion + pose (0.48 / 0.79) and Vanilla-LSTM + "
         "pose (0.52 / 0.84) come before AutoBots + pose (0.53 / 0.74) in ADE, and the paper puts EqMotion ahead on "
-        "small data. ADE here is AutoBots' most likely of its K = 6 joint modes (the best of them, min ADE, is in "
-        "each run's metrics.json).", "",
+        "small data. ADE here is AutoBots' most likely of its K = 6 joint modes; the best of them is under 'Bandai "
+        "by motion' for the rows that record it.", "",
     ]
     todo = [key for key, *_ in plan(budget, seeds, known=None)]
     missing = [key for key in todo if key not in rows.rows]
-    notes = ["", "## How each training stopped", "", "'converged': validation patience ended it; 'capped': the "
-             "step or wall-clock cap did (`time`: the budget's, or `--row-minutes` where the row records one); 'ran its "
-             "schedule': the backbone's epochs ran out first (budgets without patience).", "",
-             *stops(rows.current())]
+    motions = by_motion(rows.current())
+    notes = ["", "## Bandai by motion", "", "ADE (most likely mode) on the straight walks and on the turns, the clips "
+             "of each motion resampled as above; a K-mode model's best of its K modes beside it, where its rows "
+             "record it. A turn comes at a set distance from the start, left or right: a model that keeps both in "
+             "its modes but ranks the wrong one first pays for it in ADE, not in the best of K.", "",
+             *motions] if motions else []
+    notes += ["", "## How each training stopped", "", "'converged': validation patience ended it; 'capped': the "
+              "step or wall-clock cap did (`time`: the budget's, or `--row-minutes` where the row records one); "
+              "'ran its schedule': the backbone's epochs ran out first (budgets without patience).", "",
+              *stops(rows.current())]
     if missing:
         per_seed = ", ".join(f"seed {s}: {sum(k.endswith(f'/seed{s}') for k in missing)}" for s in seeds)
         notes += ["", f"Not measured yet: {len(missing)} of the {len(todo)} rows at seeds {','.join(map(str, seeds))} "

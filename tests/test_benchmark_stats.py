@@ -200,3 +200,26 @@ def test_a_table_never_mixes_single_seed_rows_with_seeded_ones():
     assert set(found[("bandai-2 (real)", "vanilla_lstm")]) == {"none"}  # the seeded rows alone
     assert set(found[("synthetic", "vanilla_lstm")]) == {"none", "3d"}  # the legacy row, read as seed 0
     assert found[("synthetic", "vanilla_lstm")]["3d"][0]["groups"]["ade"] == {"all": [5.0, 10]}
+
+
+def test_bandai_by_motion_splits_the_clips_and_shows_the_best_of_k_where_recorded():
+    import pose_gain
+
+    def row(walk, turn, best=None):
+        groups = {"ade": {"dataset-2_walk_a_001": [walk * 2, 2], "dataset-2_walk-turn-left_a_002": [turn * 4, 4]},
+                  "fde": {"dataset-2_walk_a_001": [1.0, 2], "dataset-2_walk-turn-left_a_002": [1.0, 4]}}
+        if best is not None:
+            groups["min_ade"] = {"dataset-2_walk_a_001": [best * 2, 2], "dataset-2_walk-turn-left_a_002": [best * 4, 4]}
+            groups["min_fde"] = {clip: [2 * total, n] for clip, (total, n) in groups["min_ade"].items()}
+        return {"groups": groups, "modes": 6 if best is not None else 1, "test_scenes": 6}
+
+    rows_ = {"bandai-2 (real)/autobots/3d/seed0": row(0.1, 0.3, best=0.05),
+             "bandai-2 (real)/vanilla_lstm/3d/seed0": row(0.2, 0.25),
+             "synthetic/vanilla_lstm/3d/seed0": row(9.0, 9.0)}
+    lines = pose_gain.by_motion(rows_)
+    autobots = next(line for line in lines if line.startswith("| autobots"))
+    vanilla = next(line for line in lines if line.startswith("| vanilla_lstm"))
+    best_of_k = "0.05 [0.05, 0.05] / 0.10 [0.10, 0.10] (1 seed, K 6) |"
+    assert autobots.split(" | ")[3:7] == ["0.10", "0.30", "–", best_of_k]
+    assert vanilla.split(" | ")[3:5] == ["0.20", "0.25"] and vanilla.endswith("| – |")
+    assert not any("9.00" in line for line in lines)  # Bandai's clips only
