@@ -22,6 +22,7 @@ REPORTS = {  # report: the command that rewrites it from benchmarks/results/
     "warm_start.md": ["warm_start.py", "--report-only"],
     "parity.md": ["parity.py", "--report-only"],
     "denormals.md": ["denormals.py", "--report-only"],
+    "mode_prior.md": ["mode_prior.py", "--report-only"],
 }
 
 
