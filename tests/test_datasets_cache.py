@@ -190,7 +190,9 @@ def test_the_key_covers_the_readers_code_and_what_it_imports(tmp_path, monkeypat
     cache.cached_load("toy", [src], {}, main.load(make))
     cache.cached_load("toy", [src], {}, main.load(make))
     assert made == [1]
-    (pkg / "helper.py").write_text("SCALE = 2\n")  # an imported module, not the reader's own file
+    # an imported module, not the reader's own file; another size, so that a .pyc written within the
+    # same second (its stamp is the source's size and whole-second mtime) is not taken for it
+    (pkg / "helper.py").write_text("SCALE = 2  # changed\n")
     cache.code_digest.cache_clear()  # a new process
     sys.modules.pop("toy_reader.helper", None)
     cache.cached_load("toy", [src], {}, main.load(make))
