@@ -21,18 +21,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from pose_gain import MOTIONS, motion_of  # noqa: E402
 from rows import SHARED_DATA, Rows, report  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 TABLE = "mode_prior"
 MODELS = ("autobots-none-bandai", "autobots-3d-bandai")
-MOTIONS = ("walk", "walk-turn-left", "walk-turn-right")
 DATA = SHARED_DATA / "bandai-motion-2-train"
-
-
-def motion_of(scene_id) -> str:
-    parts = str(scene_id).split("_")
-    return parts[1] if len(parts) > 1 else str(scene_id)
 
 
 def measure(name: str) -> dict:
@@ -48,7 +43,7 @@ def measure(name: str) -> dict:
         truth = scene.traj[0, obs:obs + pred.num_steps, :2]
         ade = np.linalg.norm(pred.traj[0] - truth[None], axis=-1).mean(-1)  # [K]
         first = int(np.argmax(pred.probs[0]))
-        per_motion.setdefault(motion_of(scene.meta.scene_id), []).append(
+        per_motion.setdefault(motion_of(str(scene.meta.scene_id)), []).append(
             (ade[first], ade.min(), float(pred.probs[0].max()), float(ade.argmin() == first)))
     out = {"modes": predictor.num_modes, "pose": predictor.pose, "test_scenes": len(scenes), "motions": {}}
     for motion, values in per_motion.items():
