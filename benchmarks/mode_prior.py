@@ -5,7 +5,8 @@
 Each zoo model with K > 1 modes trained on ../shared/data/bandai-motion-2-train predicts every scene
 of its own test split. Per motion (the clips are named for it: walk, walk-turn-left,
 walk-turn-right): the primary's ADE by the most likely mode and by the best of the K, the prior's
-mean top probability (uniform: 1/K) and how often it ranks the best mode first (chance: 1/K). A
+mean top probability (uniform: 1/K), how often it ranks the best mode first (chance: 1/K), and
+the mode most often the best, with how often it is and the prior's mean probability of it. A
 model whose modes hold the future but whose prior ranks them at chance pays in ADE, not in the best
 of K (benchmarks/pose_gain.md, "Bandai by motion").
 
@@ -19,6 +20,7 @@ priors are. One row per model in benchmarks/results/mode_prior.json; a minute a 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -55,66 +57,104 @@ def measure(name: str) -> dict:
         log_prior = np.log(np.clip(pred.probs[0], 1e-12, None))
         ranges.append(float(log_prior.max() - log_prior.min()))
         per_motion.setdefault(motion_of(str(scene.meta.scene_id)), []).append(
-            (ade[first], ade.min(), float(pred.probs[0].max()), float(ade.argmin() == first)))
+            (ade[first], ade.min(), float(pred.probs[0].max()), float(ade.argmin() == first), int(ade.argmin()),
+             *pred.probs[0]))
     out = {"modes": predictor.num_modes, "pose": predictor.pose, "test_scenes": len(scenes), "motions": {},
            "prior_reads": reads.summary(), "log_prior_range": float(np.mean(ranges))}
     for motion, values in per_motion.items():
         a = np.asarray(values)
+        best = np.bincount(a[:, 4].astype(int), minlength=predictor.num_modes) / len(a)  # each mode's share as the best
         out["motions"][motion] = {"scenes": len(a), "ade": a[:, 0].mean(), "best_of_k_ade": a[:, 1].mean(),
-                                  "top_probability": a[:, 2].mean(), "best_ranked_first": a[:, 3].mean()}
+                                  "top_probability": a[:, 2].mean(), "best_ranked_first": a[:, 3].mean(),
+                                  "best_share": best.tolist(), "mean_prior": a[:, 5:].mean(0).tolist()}
     return out
 
 
 class PriorReads:
-    """A hook on the mode attention: the encoded steps it reads and the K outputs it gives."""
+    """A hook on the mode attention: the encoded steps it reads, how its K queries weight them, and
+    the K outputs it gives."""
+
+    NAMES = ("step_deviation", "step_norm", "output_spread", "output_norm", "entropy", "score_range", "rows")
 
     def __init__(self, attention):
-        self.sums = np.zeros(5)  # step deviation, step magnitude, output spread, output magnitude, rows
+        self.sums = dict.fromkeys(self.NAMES, 0.0)
         self.steps = 0
         self.handle = attention.register_forward_hook(self.hook)
 
     def hook(self, module, args, out):
-        memory, allowed = args[1], args[2][:, 0]  # [P, T, d], [P, T]: the steps each row may read
+        import torch
+
+        queries, memory, allowed = args[0], args[1], args[2][:, 0]  # [P, K, d], [P, T, d], [P, T]
         w = allowed[..., None].float()
-        mean = (memory * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp_min(1.0)
-        per_step = w.sum((1, 2)).clamp_min(1.0)
-        self.sums += np.array([
-            ((memory - mean).norm(dim=-1) * w[..., 0]).sum(1).div(per_step).sum().item(),
-            (memory.norm(dim=-1) * w[..., 0]).sum(1).div(per_step).sum().item(),
-            (out - out.mean(1, keepdim=True)).norm(dim=-1).mean(1).sum().item(),
-            out.norm(dim=-1).mean(1).sum().item(),
-            memory.shape[0]])
+        n = w.sum((1, 2)).clamp_min(1.0)
+        mean = (memory * w).sum(1, keepdim=True) / n[:, None, None]
+        h, d = module.heads, memory.shape[-1]
+        q = module.q(queries).unflatten(-1, (h, d // h))  # [P, K, H, dh]
+        k = module.kv(memory)[..., :d].unflatten(-1, (h, d // h))  # [P, T, H, dh]
+        scores = torch.einsum("pkhd,pthd->pkht", q, k) / math.sqrt(d // h)
+        scores = scores.masked_fill(~allowed[:, None, None], -math.inf)
+        weights = scores.softmax(-1)
+        entropy = -(weights * weights.clamp_min(1e-12).log()).sum(-1)  # [P, K, H]
+        seen = scores.masked_fill(~allowed[:, None, None], math.nan)
+        score_range = (seen.nan_to_num(-math.inf).amax(-1) - seen.nan_to_num(math.inf).amin(-1))
+        values = {
+            "step_deviation": ((memory - mean).norm(dim=-1) * w[..., 0]).sum(1).div(n).sum(),
+            "step_norm": (memory.norm(dim=-1) * w[..., 0]).sum(1).div(n).sum(),
+            "output_spread": (out - out.mean(1, keepdim=True)).norm(dim=-1).mean(1).sum(),
+            "output_norm": out.norm(dim=-1).mean(1).sum(),
+            "entropy": entropy.mean((1, 2)).sum(),
+            "score_range": score_range.mean((1, 2)).sum(),
+            "rows": memory.shape[0],
+        }
+        for name, value in values.items():
+            self.sums[name] += float(value)
         self.steps = memory.shape[1]
 
     def close(self):
         self.handle.remove()
 
     def summary(self) -> dict:
-        dev, mag, spread, out_mag, _ = self.sums
-        return {"encoded_steps": self.steps, "step_deviation": dev / mag, "output_spread": spread / out_mag}
+        s = self.sums
+        return {"encoded_steps": self.steps, "step_deviation": s["step_deviation"] / s["step_norm"],
+                "output_spread": s["output_spread"] / s["output_norm"], "attention_entropy": s["entropy"] / s["rows"],
+                "score_range": s["score_range"] / s["rows"]}
+
+
+def often(motion: dict) -> str:
+    """The mode that is most often the best on this motion, its share of the scenes and its mean prior."""
+    if "best_share" not in motion:
+        return "–"
+    k = int(np.argmax(motion["best_share"]))
+    return f"mode {k}: {motion['best_share'][k]:.0%}, prior {motion['mean_prior'][k]:.2f}"
 
 
 def table(rows: dict) -> list[str]:
     lines = ["| model | modes | motion | scenes | ADE (most likely) | best of K ADE | prior's top probability | "
-             "best mode ranked first |", "|---|---|---|---|---|---|---|---|"]
+             "best mode ranked first | the mode most often best: its share, its mean prior |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, r in sorted(rows.items()):
         chance = 1 / r["modes"]
         for motion in sorted(r["motions"], key=lambda m: MOTIONS.index(m) if m in MOTIONS else 99):
             m = r["motions"][motion]
             lines.append(f"| {name} | {r['modes']} | {motion} | {m['scenes']} | {m['ade']:.3f} | {m['best_of_k_ade']:.3f} "
                          f"| {m['top_probability']:.2f} (uniform {chance:.2f}) | {m['best_ranked_first']:.0%} "
-                         f"(chance {chance:.0%}) |")
+                         f"(chance {chance:.0%}) | {often(m)} |")
     lines += ["", "What the prior reads (every test scene): its K queries attend over the walker's encoded observed "
               "steps; the steps' distance from their mean and the K attention outputs' distance from theirs, "
-              "relative to their norms, and the K log priors' range (the most likely mode's log probability less "
-              "the least likely's, mean over scenes).", "",
-              "| model | encoded steps | steps' deviation from their mean | K outputs' spread | log prior range (nats) |",
-              "|---|---|---|---|---|"]
+              "relative to their norms; the entropy of each query's attention over the steps (nats, mean over "
+              "queries and heads; uniform over T steps: ln T) and the range of its scores over the steps; the K "
+              "log priors' range (the most likely mode's log probability less the least likely's, mean over "
+              "scenes).", "",
+              "| model | encoded steps | steps' deviation from their mean | K outputs' spread | attention entropy "
+              "(uniform) | score range over the steps | log prior range (nats) |",
+              "|---|---|---|---|---|---|---|"]
     for name, r in sorted(rows.items()):
         reads = r.get("prior_reads")
         if reads:
             lines.append(f"| {name} | {reads['encoded_steps']} | {reads['step_deviation']:.1%} | "
-                         f"{reads['output_spread']:.2%} | {r['log_prior_range']:.3f} |")
+                         f"{reads['output_spread']:.2%} | {reads['attention_entropy']:.3f} "
+                         f"({math.log(reads['encoded_steps']):.3f}) | {reads['score_range']:.2f} | "
+                         f"{r['log_prior_range']:.3f} |")
     return lines
 
 
