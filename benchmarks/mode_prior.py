@@ -150,7 +150,7 @@ def table(rows: dict) -> list[str]:
               "|---|---|---|---|---|---|---|"]
     for name, r in sorted(rows.items()):
         reads = r.get("prior_reads")
-        if reads:
+        if reads and "attention_entropy" in reads:  # rows measured before these columns: rerun
             lines.append(f"| {name} | {reads['encoded_steps']} | {reads['step_deviation']:.1%} | "
                          f"{reads['output_spread']:.2%} | {reads['attention_entropy']:.3f} "
                          f"({math.log(reads['encoded_steps']):.3f}) | {reads['score_range']:.2f} | "
