@@ -122,7 +122,7 @@ def test_initialisation_follows_the_reference():
     block = TemporalBlock(c, 9)
     a, b = (dict(layer.named_parameters()) for layer in block.layers)
     assert all(torch.equal(a[name], b[name]) for name in a)
-    decoder = AutoBotJointDecoder(c, 128, 12)
+    decoder = AutoBotJointDecoder(c, 128, 12, 9)
     t, k, d = 12, c.modes, c.hidden
     q_bound = math.sqrt(6.0 / (k * d + t * k * d))
     p_bound = math.sqrt(6.0 / (d + k * d))
@@ -155,6 +155,51 @@ def test_the_references_mode_biases_cancel_in_the_scene_softmax(scenes):
         decoder.mode_score, decoder.mode_attention.out, decoder.mode_attention.kv = score, out, kv
         after = model(batch).mode_logits
     torch.testing.assert_close(before, after, atol=1e-5, rtol=0)
+
+
+def _with_prior(prior: str):
+    from socialpose_core.engine.trainer import make_model
+    from socialpose_core.testing import smoke_config
+
+    config = smoke_config("autobots", "3d", seed=0)
+    config = attrs.evolve(config, backbone_config={**config.backbone_config, "prior": prior})
+    model = make_model(config)
+    return model, config, next(m for m in model.modules() if type(m).__name__ == "AutoBotJointDecoder")
+
+
+def test_the_steps_prior_starts_as_the_references_prior(scenes):
+    steps, config, _ = _with_prior("steps")
+    reference, _, _ = _with_prior("reference")
+    state = {k: v for k, v in steps.state_dict().items() if ".mode_steps." not in k}
+    reference.load_state_dict(state)  # strict: the reference has every other weight
+    batch = make_batch(config, scenes)
+    with torch.no_grad():
+        a, b = steps.eval()(batch), reference.eval()(batch)
+    torch.testing.assert_close(a.mode_logits, b.mode_logits, atol=1e-6, rtol=0)
+    torch.testing.assert_close(a.traj, b.traj, atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("prior", ["reference", "steps"])
+def test_only_the_steps_prior_reads_what_every_encoded_step_shares(scenes, prior):
+    """The reference's mode logits differ only through how the encoded steps differ from their mean
+    (docs/backbones_attention.md, "The mode prior on Bandai, converged")."""
+    model, config, decoder = _with_prior(prior)
+    model.eval()
+    if decoder.mode_steps is not None:
+        torch.nn.init.normal_(decoder.mode_steps[-1].weight)  # as trained, not its zero start
+    batch = make_batch(config, scenes)
+    seen = {}
+    hook = decoder.register_forward_pre_hook(lambda m, args: seen.update(features=args[0]))
+    with torch.no_grad():
+        model(batch)
+        hook.remove()
+        f = seen["features"]
+        shifted = attrs.evolve(f, per_step=f.per_step + 3.0 * torch.randn(f.per_step.shape[-1]))
+        before, after = decoder(f, batch, None).mode_logits, decoder(shifted, batch, None).mode_logits
+    if prior == "reference":
+        torch.testing.assert_close(before, after, atol=1e-4, rtol=0)
+    else:
+        assert (before - after).abs().max() > 1e-2
 
 
 def test_the_scene_keeps_the_six_nearest_agents_by_default_through_the_neighbour_rule():

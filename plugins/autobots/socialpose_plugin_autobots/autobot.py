@@ -70,6 +70,12 @@ class AutoBotsConfig:
         slots, an empty slot counting 0, as the reference's (utils/train_helpers.py:177 ``.mean(2)``,
         :194-197 ``.mean(-1)`` over its 6 slots); the paper follows "the original loss
         implementations" (§IV-D). "agents": means over the agents there (and with ``nearest`` None).
+    prior "reference": the mode prior is the K mode queries attending over the encoded observed steps
+        (models/autobot_joint.py:159-160, :300-312). "steps" (ours, not the reference's): plus an MLP
+        over each agent's encoded observed steps, concatenated, whose last layer starts at zero
+        (so training starts from the reference's prior); the reference's prior has no per-mode
+        constant and reads the context only through how differently its queries weight the steps
+        (docs/backbones_attention.md, "The mode prior on Bandai, converged").
     """
 
     hidden: int = 128
@@ -94,6 +100,7 @@ class AutoBotsConfig:
     # memory for about 45 % more time per training step (docs/backbones_attention.md)
     checkpoint_decoder: bool = False
     average_over: str = attrs.field(default="slots", validator=validators.in_(("slots", "agents")))
+    prior: str = attrs.field(default="reference", validator=validators.in_(("reference", "steps")))
 
 
 # -- attention building blocks ------------------------------------------------------------------
@@ -354,7 +361,7 @@ class AutoBotSocialEncoder(nn.Module):
 class AutoBotJointDecoder(nn.Module):
     """Learned queries per future step and mode, decoded for every agent; one mode prior per scene."""
 
-    def __init__(self, c: AutoBotsConfig, in_dim: int, pred_len: int):
+    def __init__(self, c: AutoBotsConfig, in_dim: int, pred_len: int, obs_len: int):
         super().__init__()
         if in_dim != c.hidden:
             raise ValueError(f"autobots: the decoder reads width {c.hidden}, the adapter gives {in_dim}")
@@ -384,6 +391,12 @@ class AutoBotJointDecoder(nn.Module):
         self.mode_attention = Attention(d, c.heads, attention_p(c.dropout, c.attention_dropout), bias=False)
         self.mode_score = nn.Linear(d, 1, bias=False)
         nn.init.xavier_normal_(self.mode_score.weight, gain=math.sqrt(2))
+        self.mode_steps = None
+        if c.prior == "steps":
+            self.mode_steps = nn.Sequential(nn.Linear(obs_len * d, c.tx_hidden), nn.ReLU(), Dropout(c.dropout),
+                                            nn.Linear(c.tx_hidden, k))
+            nn.init.zeros_(self.mode_steps[-1].weight)
+            nn.init.zeros_(self.mode_steps[-1].bias)
 
     def forward(self, features, batch, pose):
         c = self.config
@@ -432,7 +445,10 @@ class AutoBotJointDecoder(nn.Module):
         agents = AgentRows(batch.agent_valid)
         memory, mem_mask = agents.take(features.per_step), agents.take(features.mask)
         modes = self.mode_attention(self.mode_queries[None].expand(memory.shape[0], k, d), memory, step_keys(mem_mask))
-        logits = agents.put(self.mode_score(modes).squeeze(-1)).view(b, n, k)
+        logits = self.mode_score(modes).squeeze(-1)  # [P, K]
+        if self.mode_steps is not None:
+            logits = logits + self.mode_steps((memory * mem_mask[..., None]).flatten(1))
+        logits = agents.put(logits).view(b, n, k)
         scene = (logits * batch.agent_valid[..., None]).sum(dim=1)  # [B, K]: summed over the scene's agents
         log_prior = F.log_softmax(scene, dim=-1)
         return Prediction(
@@ -540,7 +556,7 @@ class AutoBots(Backbone):
         return AutoBotSocialEncoder(self.config, widths.fused, widths.obs_len)
 
     def build_decoder(self, widths, interaction=None):
-        return AutoBotJointDecoder(self.config, widths.interaction, widths.pred_len)
+        return AutoBotJointDecoder(self.config, widths.interaction, widths.pred_len, widths.obs_len)
 
     def loss(self, prediction, batch):
         return sum(joint_loss(prediction, batch, self.config).values())
