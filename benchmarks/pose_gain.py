@@ -29,6 +29,14 @@ from rows import (SHARED_DATA, Rows, StaleRun, measure_model, report, seeds_stop
 HERE = Path(__file__).resolve().parent
 BACKBONES = ["constant_velocity", "autobots", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
              "social_gan", "directional_gan", "trajectory_transformer", "eqmotion", "social_transmotion"]
+# backbones with settings other than their recipe's, measured only where --only names them:
+# label -> (backbone, its settings, what the report says of it)
+SETTINGS = {
+    "autobots-prior-steps": ("autobots", {"prior": "steps"},
+                             "AutoBots with the prior `steps` (ours, not the reference's: an MLP over the encoded "
+                             "observed steps added to the reference's mode prior; docs/backbones_attention.md, "
+                             "\"The mode prior on Bandai, converged\")"),
+}
 BANDAI = "bandai-2 (real)"
 DATASETS = {  # Bandai first: its rows are the issue's question
     BANDAI: (f"bvh:{SHARED_DATA / 'bandai-motion-2-train'}", {}),
@@ -60,8 +68,10 @@ def report_path(budget: str) -> Path:
 def measure(backbone: str, variant: str, label: str, budget: str, seed: int, root: Path, row_minutes=None) -> dict:
     data, options = DATASETS[label]
     pose, extra = VARIANTS[variant]
-    return measure_model(backbone, pose, data, {**options, **extra[label]}, budget, seed, root,
-                         name=f"{backbone}-{variant}-seed{seed}", metrics=METRICS, row_minutes=row_minutes)
+    model, settings, _ = SETTINGS.get(backbone, (backbone, None, None))
+    return measure_model(model, pose, data, {**options, **extra[label]}, budget, seed, root,
+                         name=f"{backbone}-{variant}-seed{seed}", metrics=METRICS, row_minutes=row_minutes,
+                         backbone_config=settings)
 
 
 # -- the table ---------------------------------------------------------------------------------
@@ -97,6 +107,8 @@ def paired(seeds: dict, base: dict, metric: str):
 
 def order(item):
     (data, backbone), _ = item
+    if backbone in SETTINGS:  # after the backbone it configures
+        return data, BACKBONES.index(SETTINGS[backbone][0]) + 0.5
     return data, BACKBONES.index(backbone) if backbone in BACKBONES else 99
 
 
@@ -200,6 +212,9 @@ def write(rows: Rows, budget: str, seeds: list[int]):
         "small data. ADE here is AutoBots' most likely of its K = 6 joint modes; the best of them is under 'Bandai "
         "by motion' for the rows that record it.", "",
     ]
+    configured = sorted({key.split("/")[1] for key in rows.rows} & set(SETTINGS))
+    lines += [f"- `{name}`: {SETTINGS[name][2]}; measured only where `--only {name}` names it." for name in configured]
+    lines += [""] if configured else []
     todo = [key for key, *_ in plan(budget, seeds, known=None)]
     missing = [key for key in todo if key not in rows.rows]
     motions = by_motion(rows.current())
@@ -228,8 +243,9 @@ def plan(budget: str, seeds: list[int], known, only=None, data_labels=None, vari
         for label, (data, options) in DATASETS.items():
             if data_labels and label not in data_labels:
                 continue
-            for backbone in BACKBONES:
-                if (known is not None and backbone not in known) or (only and backbone not in only):
+            for backbone in BACKBONES + [name for name in SETTINGS if only and name in only]:
+                model = SETTINGS[backbone][0] if backbone in SETTINGS else backbone
+                if (known is not None and model not in known) or (only and backbone not in only):
                     continue
                 for variant, (_, where) in VARIANTS.items():
                     if label not in where or (variants and variant not in variants):

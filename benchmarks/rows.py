@@ -387,12 +387,14 @@ class WallClock:
 
 
 def measure_model(backbone: str, pose: str, data: str, options: dict, budget: str, seed: int, root: Path, name: str,
-                  metrics=("ade", "fde"), block=None, row_minutes: float | None = None) -> dict:
+                  metrics=("ade", "fde"), block=None, row_minutes: float | None = None,
+                  backbone_config: dict | None = None) -> dict:
     """Train (or resume) one model on the current code and score every test scene: the overall means,
     each metric's per-group sums for the bootstrap (``stats.group_sums``), steps, wall time and what
     stopped the training (``stopped_by``; ``capped`` when a cap ended it). ``row_minutes`` replaces the
     budget's wall-clock cap on training (TrainConfig.max_seconds, counted across resumes: keep it the
-    same when a row is resumed, or the run starts again)."""
+    same when a row is resumed, or the run starts again). ``backbone_config``: settings other than the
+    backbone's recipe (none: the recipe's)."""
     import stats
     from socialpose_core.engine.run import compare
 
@@ -401,6 +403,8 @@ def measure_model(backbone: str, pose: str, data: str, options: dict, budget: st
     clock = WallClock(folder)
     label = "baseline" if pose == "none" else "pose"
     cap = {} if row_minutes is None else {"max_seconds": 60 * row_minutes}
+    if backbone_config:
+        cap["backbone_config"] = dict(backbone_config)
     result = compare(backbone, pose=pose, data=data, data_options=dict(options), budget=budget, seed=seed,
                      max_test=ALL_SCENES, name=folder.name, root=folder.parent, resume=True,
                      baseline=pose == "none", say=lambda *_: None, progress=clock.progress, **cap)

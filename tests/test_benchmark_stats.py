@@ -177,6 +177,20 @@ def test_a_measured_row_keeps_each_clips_errors_for_the_bootstrap(tmp_path, monk
     assert again["ade"] == row["ade"]  # the same run folder, resumed
 
 
+def test_a_configured_row_trains_its_backbone_with_its_settings_and_only_where_named(tmp_path):
+    import pose_gain
+
+    default = [key for key, _ in pose_gain.plan("converge", [0], None)]
+    assert not any("autobots-prior-steps" in key for key in default)  # not in the full table's plan
+    named = pose_gain.plan("converge", [0], {"autobots"}, ["autobots-prior-steps"], ["synthetic"], ["3d"])
+    assert [key for key, _ in named] == ["synthetic/autobots-prior-steps/3d/seed0"]
+    row = rows.measure_model("autobots", "3d", "synthetic", {}, "smoke", 0, tmp_path, "steps",
+                             backbone_config={"prior": "steps"})
+    config = json.loads((Path(row["run"]) / "config.json").read_text())
+    assert config["pose"]["backbone_config"]["prior"] == "steps"
+    assert row["digest"] == rows.run_digest("autobots")
+
+
 def test_how_a_row_stopped_is_read_from_the_run_and_named(tmp_path):
     (tmp_path / "training.json").write_text(json.dumps({"pose": {"steps": 40, "stopped_by": "patience"}}))
     assert rows.stopped_by({}, tmp_path, "pose") == "patience"
