@@ -177,6 +177,7 @@ def test_a_measured_row_keeps_each_clips_errors_for_the_bootstrap(tmp_path, monk
     assert again["ade"] == row["ade"]  # the same run folder, resumed
 
 
+@pytest.mark.slow  # an AutoBots training (smoke): ~5 s
 def test_a_configured_row_trains_its_backbone_with_its_settings_and_only_where_named(tmp_path):
     import pose_gain
 
