@@ -92,11 +92,11 @@ class PriorReads:
         q = module.q(queries).unflatten(-1, (h, d // h))  # [P, K, H, dh]
         k = module.kv(memory)[..., :d].unflatten(-1, (h, d // h))  # [P, T, H, dh]
         scores = torch.einsum("pkhd,pthd->pkht", q, k) / math.sqrt(d // h)
-        scores = scores.masked_fill(~allowed[:, None, None], -math.inf)
+        hidden = ~allowed[:, None, None]
+        scores = scores.masked_fill(hidden, -math.inf)
         weights = scores.softmax(-1)
         entropy = -(weights * weights.clamp_min(1e-12).log()).sum(-1)  # [P, K, H]
-        seen = scores.masked_fill(~allowed[:, None, None], math.nan)
-        score_range = (seen.nan_to_num(-math.inf).amax(-1) - seen.nan_to_num(math.inf).amin(-1))
+        score_range = scores.amax(-1) - scores.masked_fill(hidden, math.inf).amin(-1)
         values = {
             "step_deviation": ((memory - mean).norm(dim=-1) * w[..., 0]).sum(1).div(n).sum(),
             "step_norm": (memory.norm(dim=-1) * w[..., 0]).sum(1).div(n).sum(),

@@ -37,6 +37,7 @@ SETTINGS = {
                              "observed steps added to the reference's mode prior; docs/backbones_attention.md, "
                              "\"The mode prior on Bandai, converged\")"),
 }
+
 BANDAI = "bandai-2 (real)"
 DATASETS = {  # Bandai first: its rows are the issue's question
     BANDAI: (f"bvh:{SHARED_DATA / 'bandai-motion-2-train'}", {}),
@@ -61,6 +62,11 @@ DEFAULT_BUDGET = "converge"
 DEFAULT_SEEDS = "0,1,2"
 
 
+def backbone_of(label: str) -> str:
+    """The backbone a row label trains (a SETTINGS label's, or the label itself)."""
+    return SETTINGS[label][0] if label in SETTINGS else label
+
+
 def report_path(budget: str) -> Path:
     return HERE / ("pose_gain.md" if budget == DEFAULT_BUDGET else f"pose_gain-{budget}.md")
 
@@ -68,8 +74,8 @@ def report_path(budget: str) -> Path:
 def measure(backbone: str, variant: str, label: str, budget: str, seed: int, root: Path, row_minutes=None) -> dict:
     data, options = DATASETS[label]
     pose, extra = VARIANTS[variant]
-    model, settings, _ = SETTINGS.get(backbone, (backbone, None, None))
-    return measure_model(model, pose, data, {**options, **extra[label]}, budget, seed, root,
+    settings = SETTINGS[backbone][1] if backbone in SETTINGS else None
+    return measure_model(backbone_of(backbone), pose, data, {**options, **extra[label]}, budget, seed, root,
                          name=f"{backbone}-{variant}-seed{seed}", metrics=METRICS, row_minutes=row_minutes,
                          backbone_config=settings)
 
@@ -108,7 +114,7 @@ def paired(seeds: dict, base: dict, metric: str):
 def order(item):
     (data, backbone), _ = item
     if backbone in SETTINGS:  # after the backbone it configures
-        return data, BACKBONES.index(SETTINGS[backbone][0]) + 0.5
+        return data, BACKBONES.index(backbone_of(backbone)) + 0.5
     return data, BACKBONES.index(backbone) if backbone in BACKBONES else 99
 
 
@@ -244,8 +250,7 @@ def plan(budget: str, seeds: list[int], known, only=None, data_labels=None, vari
             if data_labels and label not in data_labels:
                 continue
             for backbone in BACKBONES + [name for name in SETTINGS if only and name in only]:
-                model = SETTINGS[backbone][0] if backbone in SETTINGS else backbone
-                if (known is not None and model not in known) or (only and backbone not in only):
+                if (known is not None and backbone_of(backbone) not in known) or (only and backbone not in only):
                     continue
                 for variant, (_, where) in VARIANTS.items():
                     if label not in where or (variants and variant not in variants):

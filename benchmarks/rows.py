@@ -402,12 +402,12 @@ def measure_model(backbone: str, pose: str, data: str, options: dict, budget: st
     folder = claim_run(Path(root) / f"{name}-{digest}", digest)
     clock = WallClock(folder)
     label = "baseline" if pose == "none" else "pose"
-    cap = {} if row_minutes is None else {"max_seconds": 60 * row_minutes}
+    overrides = {} if row_minutes is None else {"max_seconds": 60 * row_minutes}
     if backbone_config:
-        cap["backbone_config"] = dict(backbone_config)
+        overrides["backbone_config"] = dict(backbone_config)
     result = compare(backbone, pose=pose, data=data, data_options=dict(options), budget=budget, seed=seed,
                      max_test=ALL_SCENES, name=folder.name, root=folder.parent, resume=True,
-                     baseline=pose == "none", say=lambda *_: None, progress=clock.progress, **cap)
+                     baseline=pose == "none", say=lambda *_: None, progress=clock.progress, **overrides)
     label = label if label in result.models else next(iter(result.models))  # data without this pose: the note says so
     trained = result.models[label]
     stopped = getattr(trained, "stopped_by", None) or stopped_by(trained.metrics, folder, label)

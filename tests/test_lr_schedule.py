@@ -48,6 +48,7 @@ def test_autobots_warms_up_and_others_do_not():
     assert backbones["autobots"].train_defaults.warmup_steps == 500
     assert backbones["vanilla_lstm"].train_defaults.warmup_steps == 0
 
+
 def decaying(**kw):
     """One step an epoch (16 scenes, batch 16), a decay after every epoch, no warm-up."""
     return config(**{"max_steps": 5, "batch_size": 16, "lr_step": 1, "warmup_steps": 0, **kw})
