@@ -385,6 +385,7 @@ SIDE_THREADS = (1, 2)
 SECONDS_PER_WEIGHT = 12.0  # the least a side-by-side row takes, per unit of its weight
 SIDE_PASSES = 2  # batch-1 latency: two passes over the test scenes each, in turn
 MEMORY_TARGET_MIB = 4096
+OTHER_WORK_LOAD = 0.5  # load above a row's own threads that means other work ran beside it
 MEMORY_THREADS = 2  # memory hardly depends on threads; two make the row quicker
 FLOPS: dict = {}  # backbone -> {side: FLOPs of a training step}, for the rows of one process
 MEMORY_KEY = "memory | autobots, batch 64, real Trajnet++ crowds"
@@ -649,6 +650,21 @@ def memory_row(args) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def load_text(measured: list[dict]) -> str:
+    """The load average around the rows, less each row's own threads (which the 1-minute average counts)."""
+    loads = [x for r in measured for x in r.get("load", [])]
+    if not loads:
+        return "- load average unrecorded"
+    text = f"- load average (1 min) before and after each row: {min(loads):.2f}–{max(loads):.2f}"
+    beyond = [x - r["threads"] for r in measured if r.get("threads") for x in r.get("load", [])]
+    if not beyond:
+        return text + " (the rows' threads unrecorded)"
+    other = max(beyond) > OTHER_WORK_LOAD
+    return (text + f", at most {max(beyond):.2f} above the row's own threads: "
+            + ("other work shared the cores, so absolute figures are pessimistic" if other else "the rows ran alone")
+            + "; compared variants ran interleaved in one process (medians), so a load would cancel in the ratios")
+
+
 def write_markdown(path: Path, rows: Rows):
     measured = [r for r in rows.rows.values() if "command" in r and "cut" not in r]
     runs = [r for r in measured if "settings" in r]
@@ -666,9 +682,7 @@ def write_markdown(path: Path, rows: Rows):
              "benchmarks/results/speed.json." + (f" The rows' measuring took {sum(seconds) / 60:.1f} min." if seconds else ""),
              "",
              "- commands: " + (", ".join(f"`{c}`" for c in sorted({r["command"] for r in measured})) or "unrecorded"),
-             f"- load average (1 min) before and after each row: {min(loads):.2f}–{max(loads):.2f} — other work shared "
-             "the cores, so absolute figures are pessimistic; compared variants ran interleaved in one process "
-             "(medians), so the load cancels in the ratios" if loads else "- load average unrecorded",
+             load_text(measured),
              "- this CPU's measured float32 matmul peak: " + (", ".join(
                  f"{g} GFLOP/s ({'threads unrecorded' if t is None else f'{t} thread' + ('s' if t > 1 else '')})"
                  for t, g in peaks) or "unrecorded"),

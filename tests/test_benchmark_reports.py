@@ -59,3 +59,15 @@ def test_a_report_written_without_report_gets_a_stale_banner_and_provenance_once
     table.add("a", {"ade": 0.5})  # remeasured: current again, the banner goes
     rows.note(table, md)
     assert "stale" not in md.read_text() and md.read_text().startswith("# Title\n\nBody with 1.00.\n")
+
+
+def test_speed_reports_other_work_only_from_load_above_the_rows_own_threads():
+    sys.path.insert(0, str(BENCHMARKS))
+    import speed
+
+    alone = [{"threads": 1, "load": [1.02, 1.1]}, {"threads": 2, "load": [1.1, 2.05]}]
+    assert "at most 0.10 above the row's own threads: the rows ran alone" in speed.load_text(alone)
+    beside = alone + [{"threads": 1, "load": [1.9, 2.0]}]
+    assert "other work shared the cores" in speed.load_text(beside)
+    assert "threads unrecorded" in speed.load_text([{"load": [3.0]}])
+    assert speed.load_text([{"threads": 1}]) == "- load average unrecorded"
