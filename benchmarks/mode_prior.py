@@ -1,9 +1,10 @@
 """How well a K-mode model's prior picks its modes on Bandai's walks and turns → benchmarks/mode_prior.md.
 
-    OMP_NUM_THREADS=1 python benchmarks/mode_prior.py [--models autobots-3d-bandai,...] [--report-only]
+    OMP_NUM_THREADS=1 python benchmarks/mode_prior.py [--models autobots-3d-bandai,NAME=FOLDER,...] [--report-only]
 
-Each zoo model with K > 1 modes trained on ../shared/data/bandai-motion-2-train predicts every scene
-of its own test split. Per motion (the clips are named for it: walk, walk-turn-left,
+Each model with K > 1 modes trained on ../shared/data/bandai-motion-2-train (a zoo name, or NAME=FOLDER
+for a trained model's folder or checkpoint, e.g. a pose_gain row's run) predicts every scene of its own
+test split. Per motion (the clips are named for it: walk, walk-turn-left,
 walk-turn-right): the primary's ADE by the most likely mode and by the best of the K, the prior's
 mean top probability (uniform: 1/K), how often it ranks the best mode first (chance: 1/K), and
 the mode most often the best, with how often it is and the prior's mean probability of it. A
@@ -37,12 +38,18 @@ MODELS = ("autobots-none-bandai", "autobots-3d-bandai")
 DATA = SHARED_DATA / "bandai-motion-2-train"
 
 
-def measure(name: str) -> dict:
+def model_source(spec: str) -> tuple[str, str]:
+    """``NAME=FOLDER`` -> (NAME, FOLDER); a zoo name -> (name, ``zoo:name``)."""
+    name, _, folder = spec.partition("=")
+    return (name, folder) if folder else (name, f"zoo:{name}")
+
+
+def measure(source: str) -> dict:
     from socialpose_core.engine.run import load_data
     from socialpose_core.engine.trainer import split_scenes
     from socialpose_core.predictor import Predictor
 
-    predictor = Predictor.from_pretrained(name)
+    predictor = Predictor.from_checkpoint(source)
     scenes = split_scenes(predictor.config, load_data(f"bvh:{DATA}", {}))["test"]
     per_motion: dict = {}
     ranges: list = []
@@ -59,7 +66,8 @@ def measure(name: str) -> dict:
         per_motion.setdefault(motion_of(str(scene.meta.scene_id)), []).append(
             (ade[first], ade.min(), float(pred.probs[0].max()), float(ade.argmin() == first), int(ade.argmin()),
              *pred.probs[0]))
-    out = {"modes": predictor.num_modes, "pose": predictor.pose, "test_scenes": len(scenes), "motions": {},
+    out = {"source": source, "prior": predictor.config.backbone_config.get("prior", "reference"),
+           "modes": predictor.num_modes, "pose": predictor.pose, "test_scenes": len(scenes), "motions": {},
            "prior_reads": reads.summary(), "log_prior_range": float(np.mean(ranges))}
     for motion, values in per_motion.items():
         a = np.asarray(values)
@@ -158,28 +166,41 @@ def table(rows: dict) -> list[str]:
     return lines
 
 
+def models_option(rows: Rows) -> str:
+    """The ``--models`` that measures the stored rows again (none where they are the default)."""
+    specs = [name if r.get("source", f"zoo:{name}") == f"zoo:{name}" else f"{name}={r['source']}"
+             for name, r in sorted(rows.current().items())]
+    return "" if sorted(specs) == sorted(MODELS) else f" --models {','.join(specs)}"
+
+
 def write(rows: Rows):
     lines = ["# The mode prior on Bandai: walks and turns", "",
-             "Regenerate: `OMP_NUM_THREADS=1 python benchmarks/mode_prior.py` (`--report-only` rewrites this file "
+             f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/mode_prior.py{models_option(rows)}` (`--report-only` rewrites this file "
              "from benchmarks/results/mode_prior.json).", "",
-             "Zoo models with K modes trained on the Bandai walks, scored on every scene of their own test split "
+             "Models with K modes trained on the Bandai walks (listed below), scored on every scene of their own test split "
              "(held-out clips). Per motion: the primary's ADE (m) by the most likely mode and by the best of the K "
              "modes, the prior's mean top probability and how often it ranks the best mode first. The turns come "
              "at a set distance from the start, left or right.", ""]
+    lines += ["Models (the zoo's, or a trained folder's; prior: AutoBotsConfig.prior, where \"steps\" adds an MLP "
+              "over the encoded steps to the attention, so its log prior range holds both and the attention columns "
+              "the attention alone):", ""]
+    lines += [f"- {name}: `{r.get('source', 'zoo:' + name)}`, prior {r.get('prior', 'reference')}"
+              for name, r in sorted(rows.current().items())] + [""]
     (HERE / f"{TABLE}.md").write_text("\n".join(lines + report(rows, table)) + "\n")
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--models", default=",".join(MODELS), help="zoo names, comma-separated")
+    parser.add_argument("--models", default=",".join(MODELS),
+                        help="zoo names or NAME=FOLDER (a trained model's folder or checkpoint), comma-separated")
     parser.add_argument("--report-only", action="store_true", help="rewrite the report from the stored rows")
     args = parser.parse_args(argv)
     rows = Rows(TABLE)
     if not args.report_only:
         if not DATA.is_dir():
             sys.exit(f"mode_prior: {DATA} is absent (the Bandai clips, ../shared/data)")
-        for name in args.models.split(","):
-            rows.add(name, measure(name))
+        for name, source in map(model_source, args.models.split(",")):
+            rows.add(name, measure(source))
             write(rows)
     write(rows)
 

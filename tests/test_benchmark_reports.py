@@ -71,3 +71,19 @@ def test_speed_reports_other_work_only_from_load_above_the_rows_own_threads():
     assert "other work shared the cores" in speed.load_text(beside)
     assert "threads unrecorded" in speed.load_text([{"load": [3.0]}])
     assert speed.load_text([{"threads": 1}]) == "- load average unrecorded"
+
+
+def test_mode_prior_takes_zoo_names_and_trained_folders_and_says_how_to_measure_them_again(tmp_path, monkeypatch):
+    sys.path.insert(0, str(BENCHMARKS))
+    import mode_prior
+    import rows
+
+    assert mode_prior.model_source("autobots-3d-bandai") == ("autobots-3d-bandai", "zoo:autobots-3d-bandai")
+    assert mode_prior.model_source("steps=runs/x/pose") == ("steps", "runs/x/pose")
+    monkeypatch.setattr(rows, "HERE", tmp_path)
+    table = rows.Rows("t")
+    for name in mode_prior.MODELS:
+        table.add(name, {"source": f"zoo:{name}"})
+    assert mode_prior.models_option(table) == ""
+    table.add("steps", {"source": "runs/x/pose"})
+    assert mode_prior.models_option(table) == f" --models {','.join(sorted(mode_prior.MODELS))},steps=runs/x/pose"
