@@ -5,7 +5,10 @@
 Each model with K > 1 modes trained on ../shared/data/bandai-motion-2-train (a zoo name, or NAME=FOLDER
 for a trained model's folder or checkpoint, e.g. a pose_gain row's run) predicts every scene of its own
 test split. Per motion (the clips are named for it: walk, walk-turn-left,
-walk-turn-right): the primary's ADE by the most likely mode and by the best of the K, the prior's
+walk-turn-right): the primary's ADE by the most likely mode, by the prior-weighted mean of the K
+modes (the point estimate that minimises the expected squared error under the model's own
+distribution: where the prior cannot tell a left from a right turn, it hedges as a one-mode model
+does, and the most likely mode does not) and by the best of the K, the prior's
 mean top probability (uniform: 1/K), how often it ranks the best mode first (chance: 1/K), and
 the mode most often the best, with how often it is and the prior's mean probability of it. A
 model whose modes hold the future but whose prior ranks them at chance pays in ADE, not in the best
@@ -60,12 +63,14 @@ def measure(source: str) -> dict:
         obs = scene.meta.protocol.obs_len
         truth = scene.traj[0, obs:obs + pred.num_steps, :2]
         ade = np.linalg.norm(pred.traj[0] - truth[None], axis=-1).mean(-1)  # [K]
+        expected = np.einsum("k,ktd->td", pred.probs[0], pred.traj[0])  # the prior-weighted mean of the modes
+        mean_ade = np.linalg.norm(expected - truth, axis=-1).mean()
         first = int(np.argmax(pred.probs[0]))
         log_prior = np.log(np.clip(pred.probs[0], 1e-12, None))
         ranges.append(float(log_prior.max() - log_prior.min()))
         per_motion.setdefault(motion_of(str(scene.meta.scene_id)), []).append(
             (ade[first], ade.min(), float(pred.probs[0].max()), float(ade.argmin() == first), int(ade.argmin()),
-             *pred.probs[0]))
+             mean_ade, *pred.probs[0]))
     out = {"source": source, "prior": predictor.config.backbone_config.get("prior", "reference"),
            "modes": predictor.num_modes, "pose": predictor.pose, "test_scenes": len(scenes), "motions": {},
            "prior_reads": reads.summary(), "log_prior_range": float(np.mean(ranges))}
@@ -74,7 +79,8 @@ def measure(source: str) -> dict:
         best = np.bincount(a[:, 4].astype(int), minlength=predictor.num_modes) / len(a)  # each mode's share as the best
         out["motions"][motion] = {"scenes": len(a), "ade": a[:, 0].mean(), "best_of_k_ade": a[:, 1].mean(),
                                   "top_probability": a[:, 2].mean(), "best_ranked_first": a[:, 3].mean(),
-                                  "best_share": best.tolist(), "mean_prior": a[:, 5:].mean(0).tolist()}
+                                  "best_share": best.tolist(), "prior_mean_ade": a[:, 5].mean(),
+                                  "mean_prior": a[:, 6:].mean(0).tolist()}
     return out
 
 
@@ -136,15 +142,20 @@ def often(motion: dict) -> str:
     return f"mode {k}: {motion['best_share'][k]:.0%}, prior {motion['mean_prior'][k]:.2f}"
 
 
+def mean_ade(motion: dict) -> str:
+    return f"{motion['prior_mean_ade']:.3f}" if "prior_mean_ade" in motion else "–"  # rows from before the column
+
+
 def table(rows: dict) -> list[str]:
-    lines = ["| model | modes | motion | scenes | ADE (most likely) | best of K ADE | prior's top probability | "
-             "best mode ranked first | the mode most often best: its share, its mean prior |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| model | modes | motion | scenes | ADE (most likely) | ADE (prior-weighted mean of the modes) | "
+             "best of K ADE | prior's top probability | best mode ranked first | the mode most often best: its "
+             "share, its mean prior |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in sorted(rows.items()):
         chance = 1 / r["modes"]
         for motion in sorted(r["motions"], key=lambda m: MOTIONS.index(m) if m in MOTIONS else 99):
             m = r["motions"][motion]
-            lines.append(f"| {name} | {r['modes']} | {motion} | {m['scenes']} | {m['ade']:.3f} | {m['best_of_k_ade']:.3f} "
+            lines.append(f"| {name} | {r['modes']} | {motion} | {m['scenes']} | {m['ade']:.3f} | {mean_ade(m)} | {m['best_of_k_ade']:.3f} "
                          f"| {m['top_probability']:.2f} (uniform {chance:.2f}) | {m['best_ranked_first']:.0%} "
                          f"(chance {chance:.0%}) | {often(m)} |")
     lines += ["", "What the prior reads (every test scene): its K queries attend over the walker's encoded observed "
@@ -178,8 +189,9 @@ def write(rows: Rows):
              f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/mode_prior.py{models_option(rows)}` (`--report-only` rewrites this file "
              "from benchmarks/results/mode_prior.json).", "",
              "Models with K modes trained on the Bandai walks (listed below), scored on every scene of their own test split "
-             "(held-out clips). Per motion: the primary's ADE (m) by the most likely mode and by the best of the K "
-             "modes, the prior's mean top probability and how often it ranks the best mode first. The turns come "
+             "(held-out clips). Per motion: the primary's ADE (m) by the most likely mode, by the prior-weighted mean "
+             "of the K modes (one trajectory: the point estimate of least expected squared error under the model's "
+             "own distribution) and by the best of the K modes, the prior's mean top probability and how often it ranks the best mode first. The turns come "
              "at a set distance from the start, left or right.", ""]
     lines += ["Models (the zoo's, or a trained folder's; prior: AutoBotsConfig.prior, where \"steps\" adds an MLP "
               "over the encoded steps to the attention, so its log prior range holds both and the attention columns "
