@@ -6,9 +6,8 @@ Each model with K > 1 modes trained on ../shared/data/bandai-motion-2-train (a z
 for a trained model's folder or checkpoint, e.g. a pose_gain row's run) predicts every scene of its own
 test split. Per motion (the clips are named for it: walk, walk-turn-left,
 walk-turn-right): the primary's ADE by the most likely mode, by the prior-weighted mean of the K
-modes (the point estimate that minimises the expected squared error under the model's own
-distribution: where the prior cannot tell a left from a right turn, it hedges as a one-mode model
-does, and the most likely mode does not) and by the best of the K, the prior's
+modes (one trajectory that weighs the hypotheses instead of committing to one) and by the best of
+the K, the prior's
 mean top probability (uniform: 1/K), how often it ranks the best mode first (chance: 1/K), and
 the mode most often the best, with how often it is and the prior's mean probability of it. A
 model whose modes hold the future but whose prior ranks them at chance pays in ADE, not in the best
@@ -155,8 +154,8 @@ def table(rows: dict) -> list[str]:
         chance = 1 / r["modes"]
         for motion in sorted(r["motions"], key=lambda m: MOTIONS.index(m) if m in MOTIONS else 99):
             m = r["motions"][motion]
-            lines.append(f"| {name} | {r['modes']} | {motion} | {m['scenes']} | {m['ade']:.3f} | {mean_ade(m)} | {m['best_of_k_ade']:.3f} "
-                         f"| {m['top_probability']:.2f} (uniform {chance:.2f}) | {m['best_ranked_first']:.0%} "
+            lines.append(f"| {name} | {r['modes']} | {motion} | {m['scenes']} | {m['ade']:.3f} | {mean_ade(m)} "
+                         f"| {m['best_of_k_ade']:.3f} | {m['top_probability']:.2f} (uniform {chance:.2f}) | {m['best_ranked_first']:.0%} "
                          f"(chance {chance:.0%}) | {often(m)} |")
     lines += ["", "What the prior reads (every test scene): its K queries attend over the walker's encoded observed "
               "steps; the steps' distance from their mean and the K attention outputs' distance from theirs, "
@@ -186,13 +185,14 @@ def models_option(rows: Rows) -> str:
 
 def write(rows: Rows):
     lines = ["# The mode prior on Bandai: walks and turns", "",
-             f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/mode_prior.py{models_option(rows)}` (`--report-only` rewrites this file "
-             "from benchmarks/results/mode_prior.json).", "",
-             "Models with K modes trained on the Bandai walks (listed below), scored on every scene of their own test split "
-             "(held-out clips). Per motion: the primary's ADE (m) by the most likely mode, by the prior-weighted mean "
-             "of the K modes (one trajectory: the point estimate of least expected squared error under the model's "
-             "own distribution) and by the best of the K modes, the prior's mean top probability and how often it ranks the best mode first. The turns come "
-             "at a set distance from the start, left or right.", ""]
+             f"Regenerate: `OMP_NUM_THREADS=1 python benchmarks/mode_prior.py{models_option(rows)}` (`--report-only` "
+             "rewrites this file from benchmarks/results/mode_prior.json).", "",
+             "Models with K modes trained on the Bandai walks (listed below), scored on every scene of their own "
+             "test split (held-out clips). Per motion: the primary's ADE (m) by the most likely mode, by the "
+             "prior-weighted mean of the K modes (one trajectory: the point estimate of least expected squared "
+             "error under the model's own distribution) and by the best of the K modes, the prior's mean top "
+             "probability and how often it ranks the best mode first. The turns come at a set distance from the "
+             "start, left or right.", ""]
     lines += ["Models (the zoo's, or a trained folder's; prior: AutoBotsConfig.prior, where \"steps\" adds an MLP "
               "over the encoded steps to the attention, so its log prior range holds both and the attention columns "
               "the attention alone):", ""]

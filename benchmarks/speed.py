@@ -668,7 +668,6 @@ def load_text(measured: list[dict]) -> str:
 def write_markdown(path: Path, rows: Rows):
     measured = [r for r in rows.rows.values() if "command" in r and "cut" not in r]
     runs = [r for r in measured if "settings" in r]
-    loads = [x for r in measured for x in r.get("load", [])]
     seconds = [r["seconds"] for r in measured if "seconds" in r]
     peaks = sorted({(r.get("threads"), round(r["peak_gflops"])) for r in measured if "peak_gflops" in r},
                    key=lambda tp: (tp[0] is None, tp))
