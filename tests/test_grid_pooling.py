@@ -224,3 +224,41 @@ def test_the_first_agents_grids_alone_are_those_of_every_agents_pooling(kind, sp
     every = pool(states, pos, vel, present)
     torch.testing.assert_close(pool(states, pos, vel, present, queries=2), every[:, :2])
     torch.testing.assert_close(pool(states, pos, vel, present, queries=1), every[:, :1])
+
+
+@pytest.mark.parametrize("kind", ["social", "directional", "dir_social"])
+@pytest.mark.parametrize("d_pose", [0, 3])
+def test_grids_without_neighbours_skip_the_embedding_bag_and_train_as_the_dense_path(kind, d_pose, monkeypatch):
+    """One walker a scene (Bandai): nobody is in any grid. The sparse path then never calls
+    embedding_bag, yet Adam with weight decay moves every parameter as on the dense path, including
+    the ones no grid reached (their gradient is zero, not absent)."""
+    from socialpose_core.engine.optim import Adam
+    from socialpose_plugin_lstm import grid_pooling
+
+    b, steps, hidden = 4, 3, 5
+    pos = [torch.randn(b, 1, 2) for _ in range(steps)]
+    vel = [torch.randn(b, 1, 2) * 0.3 for _ in range(steps)]
+    states0 = torch.randn(b, 1, hidden + d_pose)
+    present = torch.ones(b, 1, dtype=torch.bool)
+    bag = grid_pooling.F.embedding_bag
+    params = {}
+    for sparse in (False, True):
+        monkeypatch.setattr(GridPooling, "sparse", sparse)
+        calls = []
+        monkeypatch.setattr(grid_pooling.F, "embedding_bag", lambda *a, **k: calls.append(1) or bag(*a, **k))
+        torch.manual_seed(5)
+        pool = GridPooling(kind, hidden=hidden, d_pose=d_pose, out_dim=8, latent=4, n=6, cell_side=0.6)
+        optimiser = Adam(pool.parameters(), lr=1e-2, weight_decay=1e-2)
+        for _ in range(3):
+            states, loss = states0, 0.0
+            for t in range(steps):
+                out = pool(states, pos[t], vel[t], present)
+                states = torch.cat([out[..., :hidden].tanh(), states0[..., hidden:]], dim=-1)
+                loss = loss + (out ** 2).sum()
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+        assert not calls
+        params[sparse] = {name: p.detach().clone() for name, p in pool.named_parameters()}
+    for name, dense in params[False].items():
+        torch.testing.assert_close(params[True][name], dense, rtol=1e-6, atol=1e-7, msg=name)

@@ -132,6 +132,11 @@ class GridPooling(nn.Module):
         b, n_agents = pos.shape[:2]
         queries = n_agents if queries is None else queries
         index, ok = self.cells(pos, present, queries)  # [B, Q, N]
+        grid_dim = self.n * self.n * self.channels
+        table, own, use = self._weights(first.weight, grid_dim)
+        if not bool(ok.any()):  # no neighbour inside any grid (one walker a scene): every grid is zero
+            return self._empty_grids(states, b, queries, own, use)
+        use["linked"] = True
         scene, i, j = ok.nonzero(as_tuple=True)  # the counted pairs, grouped by agent (row-major)
         row_i, row_j = scene * n_agents + i, scene * n_agents + j
         parts = []
@@ -147,12 +152,27 @@ class GridPooling(nn.Module):
         columns = (index[scene, i, j][:, None] + channel).reshape(-1)
         per_agent = torch.bincount(scene * queries + i, minlength=b * queries) * self.channels
         offsets = torch.cumsum(per_agent, 0) - per_agent  # an agent with no counted pair: an empty bag, 0
-        grid_dim = cells * self.channels
-        table, own = self._weights(first.weight, grid_dim)
         out = F.embedding_bag(columns, table, offsets, per_sample_weights=values.reshape(-1).to(table.dtype), mode="sum")  # bf16 under autocast
         out = out.view(b, queries, -1) + first.bias
         if self.own_pose:
             out = out + states[:, :queries, self.hidden:] @ own
+        return out
+
+    def _empty_grids(self, states, b: int, queries: int, own, use: dict):
+        """``embed_sparse`` where no pair counts: the first layer's bias (+ the own-pose term), with no
+        embedding_bag, whose backward writes a gradient of the whole table at every step.
+
+        The dense path gives every parameter of the pooling a gradient, zero where nobody was in a
+        grid, so weight decay moves those parameters too; one zero-valued link per optimiser step
+        (the first use of this copy of the weight) keeps that, without a table-sized gradient per
+        step. A later forward before the same update adds to gradients that the first one gave."""
+        first = self.embedding[0]
+        out = first.bias.expand(b, queries, -1)
+        if self.own_pose:
+            out = out + states[:, :queries, self.hidden:] @ own
+        if torch.is_grad_enabled() and not use["linked"]:
+            use["linked"] = True
+            out = out + sum(p.sum() for p in self.parameters()) * 0
         return out
 
     def __getstate__(self):
@@ -161,9 +181,10 @@ class GridPooling(nn.Module):
         state.pop("_weights_cache", None)
         return state
 
-    def _weights(self, weight: torch.Tensor, grid_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def _weights(self, weight: torch.Tensor, grid_dim: int) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """The first layer's weight as (its grid columns as a contiguous [C·n·n, out] table, its
-        own-pose columns transposed [d_pose, out]).
+        own-pose columns transposed [d_pose, out], whether this copy has been in a forward's graph:
+        ``{"linked": bool}``, for ``_empty_grids``).
 
         ``embedding_bag`` is fast only on a contiguous table, so the transposed copy is made once and
         kept until the weight changes (its version counter moves on every optimiser step or load).
@@ -177,6 +198,6 @@ class GridPooling(nn.Module):
         cached = self.__dict__.get("_weights_cache")
         if cached is None or cached[0] != key:
             with torch.set_grad_enabled(grad):
-                cached = (key, (weight[:, :grid_dim].t().contiguous(), weight[:, grid_dim:].t()))
+                cached = (key, (weight[:, :grid_dim].t().contiguous(), weight[:, grid_dim:].t(), {"linked": False}))
             self.__dict__["_weights_cache"] = cached
         return cached[1]
