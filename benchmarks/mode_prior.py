@@ -176,9 +176,14 @@ def table(rows: dict) -> list[str]:
     return lines
 
 
+def source_of(name: str, row: dict) -> str:
+    """Where a row's model came from (rows from before sources were recorded: the zoo)."""
+    return row.get("source", f"zoo:{name}")
+
+
 def models_option(rows: Rows) -> str:
     """The ``--models`` that measures the stored rows again (none where they are the default)."""
-    specs = [name if r.get("source", f"zoo:{name}") == f"zoo:{name}" else f"{name}={r['source']}"
+    specs = [name if source_of(name, r) == f"zoo:{name}" else f"{name}={r['source']}"
              for name, r in sorted(rows.current().items())]
     return "" if sorted(specs) == sorted(MODELS) else f" --models {','.join(specs)}"
 
@@ -196,7 +201,7 @@ def write(rows: Rows):
     lines += ["Models (the zoo's, or a trained folder's; prior: AutoBotsConfig.prior, where \"steps\" adds an MLP "
               "over the encoded steps to the attention, so its log prior range holds both and the attention columns "
               "the attention alone):", ""]
-    lines += [f"- {name}: `{r.get('source', 'zoo:' + name)}`, prior {r.get('prior', 'reference')}"
+    lines += [f"- {name}: `{source_of(name, r)}`, prior {r.get('prior', 'reference')}"
               for name, r in sorted(rows.current().items())] + [""]
     (HERE / f"{TABLE}.md").write_text("\n".join(lines + report(rows, table)) + "\n")
 

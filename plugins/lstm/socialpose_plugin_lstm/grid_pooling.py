@@ -132,8 +132,8 @@ class GridPooling(nn.Module):
         b, n_agents = pos.shape[:2]
         queries = n_agents if queries is None else queries
         index, ok = self.cells(pos, present, queries)  # [B, Q, N]
-        grid_dim = self.n * self.n * self.channels
-        table, own, use = self._weights(first.weight, grid_dim)
+        cells = self.n * self.n
+        table, own, use = self._weights(first.weight, cells * self.channels)
         if not bool(ok.any()):  # no neighbour inside any grid (one walker a scene): every grid is zero
             return self._empty_grids(states, b, queries, own, use)
         use["linked"] = True
@@ -147,7 +147,6 @@ class GridPooling(nn.Module):
             source = states if self.reads_hidden else states[..., self.hidden:]
             parts.append(self.hidden_dim_encoding(source).reshape(b * n_agents, -1)[row_j])
         values = torch.cat(parts, dim=-1)  # [pairs, C]
-        cells = self.n * self.n
         channel = torch.arange(self.channels, device=pos.device) * cells  # channel-major columns
         columns = (index[scene, i, j][:, None] + channel).reshape(-1)
         per_agent = torch.bincount(scene * queries + i, minlength=b * queries) * self.channels
