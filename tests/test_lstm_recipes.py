@@ -5,6 +5,7 @@ written out (lstm.py:170-264) with our model's own weights, and our vectorised m
 the same positions.
 """
 
+import attrs
 import numpy as np
 import pytest
 import torch
@@ -119,16 +120,44 @@ def test_parameter_names_stay_as_the_parity_check_maps_them():
 
 
 @pytest.mark.parametrize("name", ["social_lstm", "directional_lstm", "dir_social_lstm"])
-def test_the_cell_reads_the_embedding_and_the_pooled_vector_side_by_side(name):
+def test_the_cell_reads_the_embedding_the_pooled_vector_and_the_own_pose_side_by_side(name):
     cls = get_manager().backbone(name)
     from socialpose_adapters.widths import compute_widths
 
-    for d_pose, pooled in ((0, 256), (64, 512)):
+    for d_pose, pooled, own_pose, own in ((0, 256, "input", 0), (64, 512, "input", 64), (64, 512, "grid", 0)):
         model = make_model(smoke_config(name, "none"))  # smoke sizes for the model; full widths below
-        widths = compute_widths(cls(), d_pose)
+        backbone = cls(own_pose=own_pose)
+        widths = compute_widths(backbone, d_pose)
         assert widths.pooling_out == pooled
-        encoder = cls().build_sequence_encoder(widths, model.interaction)
-        assert encoder.lstm.input_size == 64 + pooled and encoder.input_embedding.width == 64
+        encoder = backbone.build_sequence_encoder(widths, model.interaction)
+        assert encoder.lstm.input_size == 64 + pooled + own and encoder.input_embedding.width == 64
+        assert backbone.build_decoder(widths, model.interaction).lstm.input_size == 64 + pooled + own
+
+
+@pytest.mark.parametrize("name", ["social_lstm", "directional_lstm", "dir_social_lstm"])
+@pytest.mark.parametrize("own_pose", ["input", "grid", "off"])
+def test_a_lone_walkers_own_pose_reaches_its_prediction_unless_off(name, own_pose):
+    """A grid holds neighbours only: alone in its scene, a walker's pose reaches its prediction
+    through the LSTM's input ("input") or the grid embedding ("grid"), and not at all ("off")."""
+    config = smoke_config(name, "3d")
+    config = attrs.evolve(config, backbone_config={**config.backbone_config, "own_pose": own_pose})
+    model = make_model(config)
+    batch = make_batch(config, random_scenes(4, seed=6, max_agents=1))
+    model.eval()
+    with torch.no_grad():
+        a = model(batch).traj
+        batch.obs_pose = batch.obs_pose + 0.3 * torch.randn_like(batch.obs_pose)
+        b = model(batch).traj
+    moved = (a - b).abs().amax()
+    assert moved == 0 if own_pose == "off" else moved > 1e-6
+
+
+def test_a_saved_bool_own_pose_loads_as_the_path_it_meant():
+    cls = get_manager().backbone("social_lstm")
+    assert cls(own_pose=True).config.own_pose == "grid" and cls(own_pose=False).config.own_pose == "off"
+    assert cls().config.own_pose == "input"
+    with pytest.raises(ValueError):
+        cls(own_pose="everywhere")
 
 
 def test_pooled_hidden_states_keep_their_gradient_unless_detached():

@@ -141,18 +141,23 @@ class PooledEncoder(nn.Module):
     primary alone, the decoder teacher-forces the neighbours with their true positions, and the
     pooling reads positions, velocities and pose, no hidden state (the directional grid). A crowd's
     step then costs one LSTM row a scene, not one an agent.
+
+    ``pose_input``: the LSTM also reads the agent's own pose feature of the step (``pose_input``
+    wide) beside the embedded displacement and the pooled vector; 0: the pose reaches it through
+    the pooling alone.
     """
 
     def __init__(self, pooling, embedding: int, hidden: int, pooled: int, detach_pooled: bool = False,
-                 primary_alone: bool = False):
+                 primary_alone: bool = False, pose_input: int = 0):
         super().__init__()
         if (pooling is None) != (pooled == 0):
             raise ValueError(f"{type(self).__name__}: a pooling module needs its width and no pooling none (got {pooled})")
         check_primary_alone(pooling, primary_alone)
         shared(self, "pooling", pooling)
         self.hidden, self.detach_pooled, self.primary_alone = hidden, detach_pooled, primary_alone
+        self.pose_input = pose_input
         self.input_embedding = InputEmbedding(embedding)
-        self.lstm = nn.LSTMCell(embedding + pooled, hidden)
+        self.lstm = nn.LSTMCell(embedding + pooled + pose_input, hidden)
 
     def forward(self, batch, pose):
         pos, valid = batch.obs_traj, batch.obs_valid & batch.agent_valid[..., None]
@@ -163,9 +168,10 @@ class PooledEncoder(nn.Module):
         steps = [h]
         for t in range(1, batch.obs_len):
             present = valid[:, :, t] & valid[:, :, t - 1]  # a displacement is known
-            p = None if pose is None or self.pooling is None else pose.per_step[:, t]
+            p = None if pose is None else pose.per_step[:, t]
             h, c = lstm_step(self.lstm, self.input_embedding, self.pooling, h, c, batch.flat(pos[:, :, t]),
-                             batch.flat(pos[:, :, t - 1]), present, p, detach_pooled=self.detach_pooled)
+                             batch.flat(pos[:, :, t - 1]), present, p if self.pooling is not None else None,
+                             extra=p if self.pose_input else None, detach_pooled=self.detach_pooled)
             steps.append(h)
         return RecurrentFeatures(per_step=torch.stack(steps, dim=1), mask=batch.flat(batch.obs_valid), final=h, cell=c)
 
@@ -184,7 +190,10 @@ class PooledEncoder(nn.Module):
             states[..., self.hidden:] = pose.per_step[:, 1:batch.obs_len].reshape(b, n, t1, d_pose).permute(2, 0, 1, 3)
         pooled = self.pooling(states.flatten(0, 1), now.flatten(0, 1), vel.flatten(0, 1), present.flatten(0, 1),
                               queries=1).reshape(t1, b, -1)
-        inputs = torch.cat([self.input_embedding(vel[:, :, 0]), pooled], dim=-1)  # [T-1, B, in]
+        parts = [self.input_embedding(vel[:, :, 0]), pooled]
+        if self.pose_input:
+            parts.append(states[:, :, 0, self.hidden:])  # the primary's own pose feature
+        inputs = torch.cat(parts, dim=-1)  # [T-1, B, in]
         hp = pos.new_zeros(b, self.hidden)
         cp = torch.zeros_like(hp)
         steps = [hp]
@@ -323,11 +332,13 @@ def decode_steps(step, head, first, start_prev, last_pos, present, pred_len: int
 
 
 class PooledDecoder(nn.Module):
-    """RecurrentFeatures -> Prediction (one mode): Trajnet++'s decoder loop with the shared pooling."""
+    """RecurrentFeatures -> Prediction (one mode): Trajnet++'s decoder loop with the shared pooling.
+
+    ``pose_input``: as ``PooledEncoder``'s, with the last observed pose feature at every step."""
 
     def __init__(self, pooling, embedding: int, hidden: int, pooled: int, gaussian: bool = False,
                  detach_pooled: bool = False, teacher_forcing: bool = True, encoder: Optional[nn.Module] = None,
-                 primary_alone: bool = False):
+                 primary_alone: bool = False, pose_input: int = 0):
         super().__init__()
         if primary_alone and not teacher_forcing:
             raise ValueError("primary_alone: the neighbours must be teacher-forced (their own steps are skipped)")
@@ -335,7 +346,8 @@ class PooledDecoder(nn.Module):
         shared(self, "pooling", pooling)
         share_embedding(self, encoder, embedding)
         self.detach_pooled, self.teacher_forcing, self.primary_alone = detach_pooled, teacher_forcing, primary_alone
-        self.lstm = nn.LSTMCell(embedding + pooled, hidden)
+        self.pose_input = pose_input
+        self.lstm = nn.LSTMCell(embedding + pooled + pose_input, hidden)
         self.hidden2normal = DisplacementHead(hidden, gaussian)
 
     def forward(self, features, batch, pose):
@@ -351,8 +363,8 @@ class PooledDecoder(nn.Module):
 
         def step(pos, prev, present):
             state["h"], state["c"] = lstm_step(self.lstm, self.input_embedding, self.pooling, state["h"], state["c"],
-                                               pos, prev, present, p, detach_pooled=self.detach_pooled,
-                                               primary_alone=alone)
+                                               pos, prev, present, p, extra=p if self.pose_input else None,
+                                               detach_pooled=self.detach_pooled, primary_alone=alone)
             return state["h"]
 
         head = self.hidden2normal

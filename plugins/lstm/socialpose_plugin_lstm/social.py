@@ -7,9 +7,12 @@ width 256 and read beside the embedded displacement.
 
 Pose on: the pooling reads ``[h ⊕ p]`` (the step's pose feature; the last observed one while
 decoding) and gives 512: the social channels compress the neighbour's ``[h_j ⊕ p_j]``, the
-directional grid gets ``latent`` channels compressing ``p_j``, and (``own_pose``) the grid
-embedding also reads the agent's own ``p_i``. So H_pose enters at every step through the pooled
-vector the LSTM reads.
+directional grid gets ``latent`` channels compressing ``p_j``. The agent's own ``p_i`` (a grid
+holds neighbours only) reaches it as ``own_pose`` says: by default the LSTM reads it beside the
+embedded displacement and the pooled vector at every step (``[x ⊕ pooled ⊕ p_i]``, eq. 4's
+``H_pose ⊕ H_traj`` at the step, as the Vanilla LSTM's decoder reads it); ``"grid"``, the path
+before 2026-12-18, has the grid embedding read it beside the grid, where on one-walker data
+Social-LSTM's two-layer embedding learned to ignore it (docs/backbones_lstm_gan.md).
 """
 
 from __future__ import annotations
@@ -26,6 +29,16 @@ from socialpose_plugin_lstm.recurrent import (OBJECTIVES, PooledDecoder, PooledE
 from socialpose_plugin_lstm.vanilla import TRAJNETPP_LSTM_SCHEDULE
 
 LOSSES = ("mse", "nll")
+# where the agent's own pose feature enters (GridLSTMConfig.own_pose)
+OWN_POSE = ("input", "grid", "off")
+
+
+def own_pose_of(value) -> str:
+    """``own_pose`` as one of OWN_POSE; the saved configs before 2026-12-18 hold a bool: True was
+    the grid path, False none."""
+    if isinstance(value, bool):
+        return "grid" if value else "off"
+    return value
 
 
 @attrs.frozen
@@ -42,7 +55,10 @@ class GridLSTMConfig:
     embedding_arch: "one_layer", trainer.py:385 (Social-LSTM: "two_layer", README.rst:40).
     layer_dim: the two-layer embedding's first layer, 1024 (README.rst:40 --layer_dims 1024; the
         trainer's default 512, trainer.py:383, is unused by a one-layer embedding).
-    own_pose: ours (the pose-on path): with pose the grid embedding also reads the agent's own pose.
+    own_pose: ours (the pose-on path), where the agent's own pose feature enters: "input", the LSTM
+        reads it beside the embedded displacement and the pooled vector (eq. 4's concatenation at
+        every step); "grid", the grid embedding reads it beside the grid; "off", only the
+        neighbours' pose, in their cells.
     detach_pooled: False, the pooled hidden states keep their gradient (lstm.py:26 clones them).
     loss: "mse", paper §IV-D (Trajnet++'s L2Loss, loss.py:93-135; its trainer defaults to the
         Gaussian "pred", trainer.py:338: our option "nll").
@@ -59,7 +75,7 @@ class GridLSTMConfig:
     latent: int = 16
     embedding_arch: str = attrs.field(default="one_layer", validator=validators.in_(EMBEDDING_ARCHS))
     layer_dim: int = 1024
-    own_pose: bool = True
+    own_pose: str = attrs.field(default="input", converter=own_pose_of, validator=validators.in_(OWN_POSE))
     detach_pooled: bool = False
     loss: str = attrs.field(default="mse", validator=validators.in_(LOSSES))
     objective: str = attrs.field(default="primary", validator=validators.in_(OBJECTIVES))
@@ -95,7 +111,8 @@ class GridLSTM(Backbone):
     def build_interaction_encoder(self, widths):
         c = self.config
         return GridPooling(self.pooling, widths.traj, widths.pose, widths.pooling_out, n=c.n, cell_side=c.cell_side,
-                           latent=c.latent, embedding_arch=c.embedding_arch, layer_dim=c.layer_dim, own_pose=c.own_pose)
+                           latent=c.latent, embedding_arch=c.embedding_arch, layer_dim=c.layer_dim,
+                           own_pose=c.own_pose == "grid")
 
     def primary_alone(self, interaction) -> bool:
         """Train the primaries' rows alone (recurrent.py ``PooledEncoder``): exact for the primary's
@@ -105,14 +122,19 @@ class GridLSTM(Backbone):
     def build_sequence_encoder(self, widths, interaction=None):
         c = self.config
         self._encoder = PooledEncoder(interaction, c.embedding, c.hidden, widths.pooling_out, detach_pooled=c.detach_pooled,
-                                      primary_alone=self.primary_alone(interaction))
+                                      primary_alone=self.primary_alone(interaction), pose_input=self.pose_input(widths))
         return self._encoder
+
+    def pose_input(self, widths) -> int:
+        """The width of the own pose feature the LSTM reads (``own_pose="input"``), else 0."""
+        return widths.pose if self.config.own_pose == "input" else 0
 
     def build_decoder(self, widths, interaction=None):
         c = self.config
         return PooledDecoder(interaction, c.embedding, c.hidden, widths.pooling_out, gaussian=c.loss == "nll",
                              detach_pooled=c.detach_pooled, teacher_forcing=c.objective == "primary",
-                             encoder=self.__dict__.pop("_encoder", None), primary_alone=self.primary_alone(interaction))
+                             encoder=self.__dict__.pop("_encoder", None), primary_alone=self.primary_alone(interaction),
+                             pose_input=self.pose_input(widths))
 
     def neighbour_rule(self) -> NeighbourRule:
         return NeighbourRule(within_m=self.config.neighbours_within_m)
