@@ -2,12 +2,17 @@
 
     OMP_NUM_THREADS=1 python benchmarks/pose_gain.py [--budget converge] [--seeds 0,1,2] [--minutes 40]
         [--row-minutes M] [--only NAME] [--data LABEL] [--variant none|2d|2d-first|3d] [--report-only]
+    python benchmarks/pose_gain.py --controls RUNS [--budget converge]
 
 One row of the results (benchmarks/results/pose_gain-<budget>.json) is one trained model: a
 (dataset, backbone, pose variant, seed); rows already measured are kept, and a killed row resumes its
 training from its run's checkpoint, so a long table fills across sessions (``--minutes``: start no new
 row after this long). ``--report-only`` rewrites the Markdown (pose_gain.md at budget converge,
 pose_gain-<budget>.md at others) from the stored rows without measuring.
+A pose row also holds the control "pose shuffled": the same trained model scored with every test
+scene's pose taken from another scene. ``--controls RUNS`` adds it to the stored pose rows that lack it,
+from their trained models under the folder RUNS (found by their run folder's name; only where the
+training code is still the row's).
 Data: the synthetic crowd (built in) and the real Bandai walks (../shared/data/bandai-motion-2-train,
 split by clip with a fixed seed, 4 + 12 steps at 5 fps; 2D from the bvh reader's virtual camera, placed
 at random per clip (``camera=random``) or, for the control "+ 2D (camera from the first position)",
@@ -23,8 +28,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import stats  # noqa: E402
-from rows import (SHARED_DATA, Rows, StaleRun, measure_model, report, seeds_stop_text,  # noqa: E402
-                  table_errors)
+from rows import (SHARED_DATA, SHUFFLED, Rows, StaleRun, measure_model, pose_control, report,  # noqa: E402
+                  run_digest, seeds_stop_text, summed, table_errors)
 
 HERE = Path(__file__).resolve().parent
 BACKBONES = ["constant_velocity", "autobots", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
@@ -71,13 +76,50 @@ def report_path(budget: str) -> Path:
     return HERE / ("pose_gain.md" if budget == DEFAULT_BUDGET else f"pose_gain-{budget}.md")
 
 
-def measure(backbone: str, variant: str, label: str, budget: str, seed: int, root: Path, row_minutes=None) -> dict:
+def data_of(label: str, variant: str) -> tuple[str, dict]:
+    """The data and reader options of a row of dataset ``label`` and pose ``variant``."""
     data, options = DATASETS[label]
-    pose, extra = VARIANTS[variant]
+    return data, {**options, **VARIANTS[variant][1][label]}
+
+
+def measure(backbone: str, variant: str, label: str, budget: str, seed: int, root: Path, row_minutes=None) -> dict:
     settings = SETTINGS[backbone][1] if backbone in SETTINGS else None
-    return measure_model(backbone_of(backbone), pose, data, {**options, **extra[label]}, budget, seed, root,
+    return measure_model(backbone_of(backbone), VARIANTS[variant][0], *data_of(label, variant), budget, seed, root,
                          name=f"{backbone}-{variant}-seed{seed}", metrics=METRICS, row_minutes=row_minutes,
                          backbone_config=settings)
+
+
+def add_controls(rows: Rows, runs: Path, say=print) -> list[str]:
+    """Add the "pose shuffled" control to each current pose row without it, from its trained model's best
+    checkpoint under ``runs``; a row whose model is not there, or whose training code changed, is left."""
+    from socialpose_core.engine.checkpoint import Checkpoint
+    from socialpose_core.engine.run import load_data
+    from socialpose_core.engine.trainer import split_scenes
+
+    added = []
+    for key, row in sorted(rows.current().items()):
+        if key.count("/") != 3:  # a row of the format before seeds
+            continue
+        label, backbone, variant, _ = key.split("/")
+        if variant == "none" or backbone == "constant_velocity" or SHUFFLED in row or "error" in row:
+            continue
+        found = sorted(runs.rglob(f"{Path(row.get('run', '?')).name}/pose/checkpoints/best.safetensors"))
+        if not found:
+            say(f"{key}: no trained model under {runs}")
+            continue
+        if row.get("digest") != run_digest(row["backbone"]):
+            say(f"{key}: trained by code {row.get('digest')}, not this code ({run_digest(row['backbone'])}); left")
+            continue
+        config, model = Checkpoint(found[0]).build_model()
+        data, options = data_of(label, variant)
+        scenes = split_scenes(config, load_data(data, options))["test"]
+        if len(scenes) != row.get("test_scenes"):
+            say(f"{key}: {len(scenes)} test scenes, the row scored {row.get('test_scenes')}; left")
+            continue
+        rows.extend(key, summed({SHUFFLED: pose_control(model, config, scenes)}, scenes))
+        added.append(key)
+        say(f"{key}: pose shuffled ADE {rows.rows[key][SHUFFLED]:.3f} (own pose {row['ade']:.3f})")
+    return added
 
 
 # -- the table ---------------------------------------------------------------------------------
@@ -172,6 +214,23 @@ def by_motion(rows: dict) -> list[str]:
     return lines if len(lines) > 2 else []
 
 
+def controls(rows: dict) -> list[str]:
+    """Does each pose model read the pose? Its ADE with its own pose against the same model with every
+    scene's pose taken from another scene, paired by seed and clip, over the seeds that hold both."""
+    lines = ["| data | backbone | variant | seeds | own pose ADE | pose shuffled ADE | own pose against shuffled |",
+             "|---|---|---|---|---|---|---|"]
+    for (data, backbone), variants in sorted(collect(rows).items(), key=order):
+        for variant in VARIANTS:
+            seeds = [r for _, r in sorted(variants.get(variant, {}).items()) if SHUFFLED in r.get("groups", {})]
+            if variant == "none" or not seeds:
+                continue
+            own, shuffled = ([r["groups"][m] for r in seeds] for m in ("ade", SHUFFLED))
+            lines.append(f"| {data} | {backbone} | {VARIANT_LABEL[variant]} | {len(seeds)} | "
+                         f"{stats.mean_text(stats.bootstrap_mean(own))} | {stats.mean_text(stats.bootstrap_mean(shuffled))} | "
+                         f"{stats.gain_text(stats.bootstrap_gain(shuffled, own))} |")
+    return lines if len(lines) > 2 else []
+
+
 def stops(rows: dict) -> list[str]:
     """How each trained model stopped: per (data, backbone, variant), its seeds' stop reasons and steps."""
     lines = ["| data | backbone | variant | budget | per seed: how it stopped, optimiser steps, wall time |",
@@ -229,6 +288,14 @@ def write(rows: Rows, budget: str, seeds: list[int]):
              "record it. A turn comes at a set distance from the start, left or right: a model that keeps both in "
              "its modes but ranks the wrong one first pays for it in ADE, not in the best of K.", "",
              *motions] if motions else []
+    checks = controls(rows.current())
+    notes += ["", "## Does the model read the pose?", "", "Each pose model scored twice on the same test "
+              "scenes: with each scene's own pose, and with every scene's pose taken from another test scene "
+              "(a seeded permutation among scenes of the same shape). A model that reads the pose is worse "
+              "with a stranger's ('yes': its own pose is better, the interval below 0); one that ignores it "
+              "scores the same, whatever its gain over trajectory only says. Rows measured before this control "
+              "existed have it only where their trained model was kept (`--controls RUNS`).", "",
+              *checks] if checks else []
     notes += ["", "## How each training stopped", "", "'converged': validation patience ended it; 'capped': the "
               "step or wall-clock cap did (`time`: the budget's, or `--row-minutes` where the row records one); "
               "'ran its schedule': the backbone's epochs ran out first (budgets without patience).", "",
@@ -282,9 +349,15 @@ def main(argv=None):
     parser.add_argument("--data", action="append", choices=list(DATASETS), help="dataset label(s) to measure")
     parser.add_argument("--variant", action="append", choices=list(VARIANTS), help="pose variant(s) to measure")
     parser.add_argument("--report-only", action="store_true", help="rewrite the report from the stored rows")
+    parser.add_argument("--controls", type=Path, metavar="RUNS",
+                        help="add the pose-shuffled control to the stored pose rows from their trained models under RUNS")
     args = parser.parse_args(argv)
     rows = Rows(f"pose_gain-{args.budget}")
-    if args.report_only:
+    if args.controls:
+        if not args.controls.is_dir():
+            parser.error(f"--controls {args.controls}: no such folder")
+        add_controls(rows, args.controls)
+    if args.report_only or args.controls:
         return write(rows, args.budget, args.seeds)
     check_budget(parser, args.budget)
     from socialpose_core.plugins import get_manager

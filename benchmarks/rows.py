@@ -35,7 +35,7 @@ SHARED_DATA = HERE.parents[1] / "shared" / "data"
 CODE = (":(top)socialpose_core", ":(top)plugins", ":(top)adapters", ":(top,glob)benchmarks/*.py")
 # a row's fields that say where and when it was measured, not what (ignored when its history is compared)
 PROVENANCE = ("commit", "dirty", "machine", "threads", "stale", "commit_from", "recovered_from", "machine_from",
-              "threads_from", "denormals_flushed")
+              "threads_from", "denormals_flushed", "extended")
 
 
 class Rows:
@@ -58,6 +58,16 @@ class Rows:
 
     def add(self, key: str, values: dict):
         self.rows[key] = {**measured_on(), **values}
+        self._save(key)
+
+    def extend(self, key: str, values: dict):
+        """Add values measured later (a control on the row's trained model) to a stored row, which
+        keeps its provenance; where the new ones were measured goes under ``extended``."""
+        self._merge()
+        row = self.rows[key]
+        groups = {**row.get("groups", {}), **values.pop("groups", {})}
+        self.rows[key] = {**row, **values, "groups": groups,
+                          "extended": {**row.get("extended", {}), **{k: measured_on() for k in values}}}
         self._save(key)
 
     def _merge(self):
@@ -394,8 +404,8 @@ def measure_model(backbone: str, pose: str, data: str, options: dict, budget: st
     stopped the training (``stopped_by``; ``capped`` when a cap ended it). ``row_minutes`` replaces the
     budget's wall-clock cap on training (TrainConfig.max_seconds, counted across resumes: keep it the
     same when a row is resumed, or the run starts again). ``backbone_config``: settings other than the
-    backbone's recipe (none: the recipe's)."""
-    import stats
+    backbone's recipe (none: the recipe's). A pose model's row also holds ``SHUFFLED``, its ADE with
+    every test scene's pose taken from another scene (``pose_control``)."""
     from socialpose_core.engine.run import compare
 
     digest = run_digest(backbone)
@@ -417,12 +427,54 @@ def measure_model(backbone: str, pose: str, data: str, options: dict, budget: st
            "steps": trained.steps, "best_step": getattr(trained, "best_step", None), "stopped_by": stopped,
            "capped": stopped in CAP_REASONS, "row_minutes": row_minutes, "seconds": clock.seconds(),
            "modes": modes, "test_scenes": len(scenes)}
+    if label == "pose":
+        values[SHUFFLED] = pose_control(trained.model, trained.config, scenes)
+    out.update(summed(values, scenes, block))
+    return out
+
+
+# the ADE of a pose model given each test scene's pose from another scene: the control of whether it reads pose
+SHUFFLED = "ade_pose_shuffled"
+POSE_FIELDS = ("pose3d", "joint_valid3d", "pose2d", "joint_valid2d")
+
+
+def summed(values: dict, scenes, block=None) -> dict:
+    """Each metric's mean over the scenes where it applies and its per-group sums for the bootstrap."""
+    import stats
+
     groups = [stats.group_of(s.meta.dataset, s.meta.scene_id, block) for s in scenes]
+    out = {"groups": {}}
     for metric, v in values.items():
         finite = v[np.isfinite(v)]
         out[metric] = float(finite.mean()) if len(finite) else None
-        out.setdefault("groups", {})[metric] = stats.group_sums(v, groups)
+        out["groups"][metric] = stats.group_sums(v, groups)
     return out
+
+
+def shuffled_pose(scenes, seed: int = 0) -> list:
+    """The scenes, each with the pose (both kinds, with their joint masks) of another scene of the
+    same shape: a seeded permutation within each group of scenes whose pose arrays are alike."""
+    import attrs
+
+    rng = np.random.default_rng(seed)
+    alike: dict = {}
+    for i, scene in enumerate(scenes):
+        shape = tuple(None if getattr(scene, f) is None else getattr(scene, f).shape for f in POSE_FIELDS)
+        alike.setdefault(shape, []).append(i)
+    out = list(scenes)
+    for members in alike.values():
+        for i, j in zip(members, rng.permutation(members)):
+            out[i] = attrs.evolve(scenes[i], **{f: getattr(scenes[j], f) for f in POSE_FIELDS})
+    return out
+
+
+def pose_control(model, config, scenes) -> np.ndarray:
+    """The ADE per scene (numpy) of ``model`` when every scene carries another scene's pose (``shuffled_pose``)."""
+    from socialpose_core.engine.evaluate import per_scene_metrics
+    from socialpose_core.plugins import get_manager
+
+    values, _ = per_scene_metrics(model, config, shuffled_pose(scenes), {"ade": get_manager().metrics["ade"]})
+    return values["ade"].numpy()
 
 
 def stopped_by(metrics: dict, folder: Path, label: str):

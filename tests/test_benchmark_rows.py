@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -185,3 +186,71 @@ def test_the_rows_behind_a_report_elsewhere_lie_beside_it(tmp_path):
     elsewhere = rows.Rows.behind("scale", tmp_path / "scale.md")
     assert elsewhere.path == tmp_path / "scale.json" and elsewhere.rows == {"k": {"scenes_s": 1.0}}
     assert rows.Rows.behind("scale", tmp_path / "new.md").rows == {}
+
+
+def test_extend_adds_later_values_and_keeps_where_the_row_was_measured(results_here):
+    table = rows.Rows("t")
+    table.add("a", {"ade": 1.0, "groups": {"ade": {"clip": [2.0, 2]}}})
+    first = git(results_here, "rev-parse", "HEAD")
+    (results_here / "socialpose_core" / "model.py").write_text("x = 3\n")
+    later = commit(results_here, "later")
+    table.extend("a", {"control": 0.5, "groups": {"control": {"clip": [1.0, 2]}}})
+    row = json.loads(table.path.read_text())["a"]
+    assert row["commit"] == first and row["ade"] == 1.0 and row["control"] == 0.5
+    assert row["groups"] == {"ade": {"clip": [2.0, 2]}, "control": {"clip": [1.0, 2]}}
+    assert row["extended"]["control"]["commit"] == later
+
+
+def test_shuffled_pose_moves_each_scenes_pose_to_another_scene_of_its_shape():
+    from socialpose_core.testing import random_scenes
+
+    scenes = random_scenes(24, seed=2, max_agents=2)
+    shuffled = rows.shuffled_pose(scenes, seed=0)
+    assert [s.meta.scene_id for s in shuffled] == [s.meta.scene_id for s in scenes]
+    moved = 0
+    for before, after in zip(scenes, shuffled):
+        assert after.traj is before.traj or (after.traj == before.traj).all()
+        assert after.pose3d.shape == before.pose3d.shape and after.pose2d.shape == before.pose2d.shape
+        # a pose lands masked by its new scene's presence
+        same = lambda a, b, valid: (np.where(valid[..., None], a, 0) == b).all()  # noqa: E731
+        source = [s for s in scenes if s.pose3d.shape == before.pose3d.shape and same(s.pose3d, after.pose3d, after.joint_valid3d)]
+        assert source and same(source[0].pose2d, after.pose2d, after.joint_valid2d)
+        moved += not (after.pose3d == before.pose3d).all()
+    assert moved > len(scenes) // 2
+
+
+@pytest.mark.parametrize("own_pose, reads", [("input", True), ("off", False)])
+def test_the_pose_control_tells_a_model_that_reads_its_own_pose_from_one_that_cannot(own_pose, reads):
+    import attrs
+
+    from socialpose_core.engine.evaluate import per_scene_metrics
+    from socialpose_core.engine.trainer import make_model
+    from socialpose_core.plugins import get_manager
+    from socialpose_core.testing import random_scenes, smoke_config
+
+    config = smoke_config("social_lstm", "3d")
+    config = attrs.evolve(config, backbone_config={**config.backbone_config, "own_pose": own_pose})
+    model = make_model(config).eval()
+    scenes = random_scenes(12, seed=4, max_agents=1)  # alone: its own pose is all the pose there is
+    own, _ = per_scene_metrics(model, config, scenes, {"ade": get_manager().metrics["ade"]})
+    shuffled = rows.pose_control(model, config, scenes)
+    assert (abs(own["ade"].numpy() - shuffled).max() > 1e-6) == reads
+
+
+def test_the_pose_gain_report_says_whether_each_pose_model_reads_the_pose():
+    import pose_gain
+
+    def row(ade, shuffled):
+        groups = {"ade": {f"c{i}": [ade * 3, 3] for i in range(8)}}
+        if shuffled is not None:
+            groups[rows.SHUFFLED] = {f"c{i}": [shuffled * 3, 3] for i in range(8)}
+        return {"groups": groups, "ade": ade}
+
+    table = pose_gain.controls({"bandai-2 (real)/vanilla_lstm/3d/seed0": row(0.2, 0.3),
+                                "bandai-2 (real)/social_lstm/3d/seed0": row(0.4, 0.4),
+                                "bandai-2 (real)/social_lstm/none/seed0": row(0.4, None),
+                                "bandai-2 (real)/eqmotion/3d/seed0": row(0.3, None)})
+    assert len(table) == 4  # header, rule, the two rows with the control
+    vanilla, social = (next(line for line in table if f"| {name} |" in line) for name in ("vanilla_lstm", "social_lstm"))
+    assert "-33.3 %" in vanilla and vanilla.endswith("yes |")
+    assert "+0.0 %" in social and not social.endswith("yes |")
