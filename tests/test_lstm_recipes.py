@@ -134,7 +134,7 @@ def test_the_cell_reads_the_embedding_the_pooled_vector_and_the_own_pose_side_by
         assert backbone.build_decoder(widths, model.interaction).lstm.input_size == 64 + pooled + own
 
 
-@pytest.mark.parametrize("name", ["social_lstm", "directional_lstm", "dir_social_lstm"])
+@pytest.mark.parametrize("name", ["social_lstm", "directional_lstm", "dir_social_lstm", "directional_gan"])
 @pytest.mark.parametrize("own_pose", ["input", "grid", "off"])
 def test_a_lone_walkers_own_pose_reaches_its_prediction_unless_off(name, own_pose):
     """A grid holds neighbours only: alone in its scene, a walker's pose reaches its prediction
@@ -152,8 +152,9 @@ def test_a_lone_walkers_own_pose_reaches_its_prediction_unless_off(name, own_pos
     assert moved == 0 if own_pose == "off" else moved > 1e-6
 
 
-def test_a_saved_bool_own_pose_loads_as_the_path_it_meant():
-    cls = get_manager().backbone("social_lstm")
+@pytest.mark.parametrize("name", ["social_lstm", "directional_gan"])
+def test_a_saved_bool_own_pose_loads_as_the_path_it_meant(name):
+    cls = get_manager().backbone(name)
     assert cls(own_pose=True).config.own_pose == "grid" and cls(own_pose=False).config.own_pose == "off"
     assert cls().config.own_pose == "input"
     with pytest.raises(ValueError):

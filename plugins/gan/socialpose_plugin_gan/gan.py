@@ -38,7 +38,7 @@ from socialpose_core.modules import scene_normal
 from socialpose_plugin_gan.discriminators import LocalDiscriminator, PooledDiscriminator
 from socialpose_plugin_gan.pool_hidden import HiddenStateMLPPooling, PoolHiddenNet
 from socialpose_plugin_gan.released import ReleasedDecoder, ReleasedEncoder
-from socialpose_plugin_lstm.grid_pooling import EMBEDDING_ARCHS, GridPooling
+from socialpose_plugin_lstm.grid_pooling import EMBEDDING_ARCHS, OWN_POSE, GridPooling, own_pose_of
 from socialpose_plugin_lstm.recurrent import (
     OBJECTIVES,
     DisplacementHead,
@@ -156,7 +156,9 @@ class DirectionalGANConfig(GANConfig):
     latent: int = 16  # pose channels of the directional grid with pose (sgan/trainer.py:474)
     embedding_arch: str = attrs.field(default="one_layer", validator=validators.in_(EMBEDDING_ARCHS))  # :466
     layer_dim: int = 1024
-    own_pose: bool = True  # ours: with pose the grid embedding also reads the agent's own pose
+    # ours: where the agent's own pose enters, as the grid LSTMs' (GridLSTMConfig): its LSTM cells
+    # ("input"), the grid embedding ("grid") or nowhere ("off")
+    own_pose: str = attrs.field(default="input", converter=own_pose_of, validator=validators.in_(OWN_POSE))
 
 
 def agent_noise(batch, shape: tuple, salt: int, per_agent: bool = True) -> torch.Tensor:
@@ -185,7 +187,7 @@ class GANDecoder(nn.Module):
     then h becomes ``[ReLU(Linear(h)) ⊕ z]`` (sgan.py:191-216), c stays, and the decoder cell runs.
     """
 
-    def __init__(self, pooling, c: GANConfig, pooled: int, encoder=None):
+    def __init__(self, pooling, c: GANConfig, pooled: int, encoder=None, pose_input: int = 0):
         super().__init__()
         shared(self, "pooling", pooling)
         share_embedding(self, encoder, c.embedding)
@@ -193,7 +195,8 @@ class GANDecoder(nn.Module):
         self.noise = _noise_for(c)
         self.teacher_forcing = c.objective == "primary"
         self.mlp_decoder_context = nn.Sequential(nn.Linear(c.hidden, c.hidden - c.noise_dim), nn.ReLU())
-        self.lstm = nn.LSTMCell(c.embedding + pooled, c.hidden)
+        self.pose_input = pose_input  # the width of the own pose feature its cell reads (PooledDecoder's)
+        self.lstm = nn.LSTMCell(c.embedding + pooled + pose_input, c.hidden)
         self.hidden2normal = DisplacementHead(c.hidden, gaussian=False)
 
     def forward(self, features, batch, pose, k: Optional[int] = None, salt: int = 0) -> Prediction:
@@ -220,7 +223,8 @@ class GANDecoder(nn.Module):
 
         def step(pos, prev, now_present):
             state["h"], state["c"] = lstm_step(self.lstm, self.input_embedding, self.pooling, state["h"], state["c"],
-                                               pos, prev, now_present, p, detach_pooled=self.detach_pooled)
+                                               pos, prev, now_present, p, extra=p if self.pose_input else None,
+                                               detach_pooled=self.detach_pooled)
             return state["h"]
 
         teacher = Teacher.neighbours(batch).repeat(copies) if self.training and self.teacher_forcing else None
@@ -314,8 +318,13 @@ class GAN(Backbone):
         c = self.config
         if self.released:
             return ReleasedEncoder(c.embedding, c.hidden)
-        self._encoder = PooledEncoder(interaction, c.embedding, c.hidden, widths.pooling_out, detach_pooled=c.detach_pooled)
+        self._encoder = PooledEncoder(interaction, c.embedding, c.hidden, widths.pooling_out, detach_pooled=c.detach_pooled,
+                                      pose_input=self.pose_input(widths))
         return self._encoder
+
+    def pose_input(self, widths) -> int:
+        """The width of the own pose feature the generator's LSTM cells read (``own_pose="input"``), else 0."""
+        return widths.pose if getattr(self.config, "own_pose", None) == "input" else 0
 
     def build_discriminator(self, widths) -> nn.Module:
         c = self.config
@@ -329,7 +338,8 @@ class GAN(Backbone):
         if self.released:
             decoder = ReleasedDecoder(interaction, c, widths.pooling_out, _noise_for(c))
         else:
-            decoder = GANDecoder(interaction, c, widths.pooling_out, self.__dict__.pop("_encoder", None))
+            decoder = GANDecoder(interaction, c, widths.pooling_out, self.__dict__.pop("_encoder", None),
+                                 pose_input=self.pose_input(widths))
         decoder.discriminator = self.build_discriminator(widths)
         return decoder
 
@@ -468,4 +478,5 @@ class DirectionalGAN(GAN):
     def build_pooling(self, widths):
         c = self.config
         return GridPooling("directional", widths.traj, widths.pose, widths.pooling_out, n=c.n, cell_side=c.cell_side,
-                           latent=c.latent, embedding_arch=c.embedding_arch, layer_dim=c.layer_dim, own_pose=c.own_pose)
+                           latent=c.latent, embedding_arch=c.embedding_arch, layer_dim=c.layer_dim,
+                           own_pose=c.own_pose == "grid")

@@ -31,6 +31,18 @@ from torch import nn
 
 GRID_KINDS = ("social", "directional", "dir_social")
 EMBEDDING_ARCHS = ("one_layer", "two_layer")
+# where a grid-pooling recurrent model's agent reads its own pose (the grid holds neighbours only):
+# "input", its LSTM cell beside the embedded displacement and the pooled vector; "grid", the grid
+# embedding beside the grid (``GridPooling(own_pose=True)``); "off", nowhere
+OWN_POSE = ("input", "grid", "off")
+
+
+def own_pose_of(value) -> str:
+    """``own_pose`` as one of OWN_POSE; the saved configs before 2026-12-18 hold a bool: True was
+    the grid path, False none."""
+    if isinstance(value, bool):
+        return "grid" if value else "off"
+    return value
 
 
 class GridPooling(nn.Module):

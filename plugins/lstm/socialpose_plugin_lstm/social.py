@@ -23,22 +23,12 @@ import attrs
 from attrs import validators
 
 from socialpose_core.backbone import Backbone, NeighbourRule
-from socialpose_plugin_lstm.grid_pooling import EMBEDDING_ARCHS, GridPooling
+from socialpose_plugin_lstm.grid_pooling import EMBEDDING_ARCHS, OWN_POSE, GridPooling, own_pose_of
 from socialpose_plugin_lstm.recurrent import (OBJECTIVES, PooledDecoder, PooledEncoder, gaussian_nll_loss, l2_loss,
                                              recurrent_loss_weight)
 from socialpose_plugin_lstm.vanilla import TRAJNETPP_LSTM_SCHEDULE
 
 LOSSES = ("mse", "nll")
-# where the agent's own pose feature enters (GridLSTMConfig.own_pose)
-OWN_POSE = ("input", "grid", "off")
-
-
-def own_pose_of(value) -> str:
-    """``own_pose`` as one of OWN_POSE; the saved configs before 2026-12-18 hold a bool: True was
-    the grid path, False none."""
-    if isinstance(value, bool):
-        return "grid" if value else "off"
-    return value
 
 
 @attrs.frozen
