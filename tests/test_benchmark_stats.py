@@ -173,6 +173,7 @@ def test_a_measured_row_keeps_each_clips_errors_for_the_bootstrap(tmp_path, monk
     assert row["ade"] == pytest.approx(sum(s for s, _ in clips.values()) / row["test_scenes"])
     assert row["stopped_by"] in ("patience", "steps", "time", "epochs")  # engine/stopping.STOPPED_BY
     assert row["capped"] == (row["stopped_by"] in rows.CAP_REASONS)
+    assert rows.SHUFFLED not in row["groups"]  # no pose, no pose control
     again = rows.measure_model("constant_velocity", "none", f"bvh:{BANDAI}", options, "smoke", 0, tmp_path, "cv")
     assert again["ade"] == row["ade"]  # the same run folder, resumed
 
@@ -190,6 +191,8 @@ def test_a_configured_row_trains_its_backbone_with_its_settings_and_only_where_n
     config = json.loads((Path(row["run"]) / "config.json").read_text())
     assert config["pose"]["backbone_config"]["prior"] == "steps"
     assert row["digest"] == rows.run_digest("autobots")
+    # a pose row holds its control, scored on the same scenes and groups
+    assert set(row["groups"][rows.SHUFFLED]) == set(row["groups"]["ade"]) and row[rows.SHUFFLED] > 0
 
 
 def test_how_a_row_stopped_is_read_from_the_run_and_named(tmp_path):
