@@ -64,7 +64,7 @@ class Rows:
         """Add values measured later (a control on the row's trained model) to a stored row, which
         keeps its provenance; where the new ones were measured goes under ``extended``."""
         self._merge()
-        row = self.rows[key]
+        row, values = self.rows[key], dict(values)
         groups = {**row.get("groups", {}), **values.pop("groups", {})}
         self.rows[key] = {**row, **values, "groups": groups,
                           "extended": {**row.get("extended", {}), **{k: measured_on() for k in values}}}
