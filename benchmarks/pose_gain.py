@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import stats  # noqa: E402
 from rows import (SHARED_DATA, SHUFFLED, Rows, StaleRun, measure_model, pose_control, report,  # noqa: E402
-                  run_digest, seeds_stop_text, summed, table_errors)
+                  run_digest, seeds_stop_text, summed, table_errors, test_scenes)
 
 HERE = Path(__file__).resolve().parent
 BACKBONES = ["constant_velocity", "autobots", "vanilla_lstm", "social_lstm", "directional_lstm", "dir_social_lstm",
@@ -93,8 +93,6 @@ def add_controls(rows: Rows, runs: Path, say=print) -> list[str]:
     """Add the "pose shuffled" control to each current pose row without it, from its trained model's best
     checkpoint under ``runs``; a row whose model is not there, or whose training code changed, is left."""
     from socialpose_core.engine.checkpoint import Checkpoint
-    from socialpose_core.engine.run import load_data
-    from socialpose_core.engine.trainer import split_scenes
 
     added = []
     for key, row in sorted(rows.current().items()):
@@ -111,8 +109,7 @@ def add_controls(rows: Rows, runs: Path, say=print) -> list[str]:
             say(f"{key}: trained by code {row.get('digest')}, not this code ({run_digest(row['backbone'])}); left")
             continue
         config, model = Checkpoint(found[0]).build_model()
-        data, options = data_of(label, variant)
-        scenes = split_scenes(config, load_data(data, options))["test"]
+        scenes = test_scenes(config, *data_of(label, variant))
         if len(scenes) != row.get("test_scenes"):
             say(f"{key}: {len(scenes)} test scenes, the row scored {row.get('test_scenes')}; left")
             continue

@@ -66,8 +66,9 @@ class Rows:
         self._merge()
         row, values = self.rows[key], dict(values)
         groups = {**row.get("groups", {}), **values.pop("groups", {})}
+        where = measured_on()
         self.rows[key] = {**row, **values, "groups": groups,
-                          "extended": {**row.get("extended", {}), **{k: measured_on() for k in values}}}
+                          "extended": {**row.get("extended", {}), **{k: where for k in values}}}
         self._save(key)
 
     def _merge(self):
@@ -496,14 +497,20 @@ def _json(path: Path) -> dict:
         return {}
 
 
+def test_scenes(config, data: str, options: dict) -> list:
+    """The test split of ``data`` (read with ``options``) as ``config`` splits it."""
+    from socialpose_core.engine.run import load_data
+    from socialpose_core.engine.trainer import split_scenes
+
+    return split_scenes(config, load_data(data, options))["test"]
+
+
 def scene_values(model, config, data: str, options: dict, metrics):
     """Each metric per test scene (numpy, NaN where it does not apply), the model's modes, the scenes."""
     from socialpose_core.engine.evaluate import per_scene_metrics
-    from socialpose_core.engine.run import load_data
-    from socialpose_core.engine.trainer import split_scenes
     from socialpose_core.plugins import get_manager
 
-    scenes = split_scenes(config, load_data(data, options))["test"]
+    scenes = test_scenes(config, data, options)
     registry = get_manager().metrics
     values, modes = per_scene_metrics(model, config, scenes, {m: registry[m] for m in metrics})
     return {m: v.numpy() for m, v in values.items()}, modes, scenes

@@ -146,8 +146,11 @@ class GridPooling(nn.Module):
         index, ok = self.cells(pos, present, queries)  # [B, Q, N]
         cells = self.n * self.n
         table, own, use = self._weights(first.weight, cells * self.channels)
+        base = first.bias.expand(b, queries, -1)  # what an empty grid gives
+        if self.own_pose:
+            base = base + states[:, :queries, self.hidden:] @ own
         if not bool(ok.any()):  # no neighbour inside any grid (one walker a scene): every grid is zero
-            return self._empty_grids(states, b, queries, own, use)
+            return self._linked_once(base, use)
         use["linked"] = True
         scene, i, j = ok.nonzero(as_tuple=True)  # the counted pairs, grouped by agent (row-major)
         row_i, row_j = scene * n_agents + i, scene * n_agents + j
@@ -164,23 +167,17 @@ class GridPooling(nn.Module):
         per_agent = torch.bincount(scene * queries + i, minlength=b * queries) * self.channels
         offsets = torch.cumsum(per_agent, 0) - per_agent  # an agent with no counted pair: an empty bag, 0
         out = F.embedding_bag(columns, table, offsets, per_sample_weights=values.reshape(-1).to(table.dtype), mode="sum")  # bf16 under autocast
-        out = out.view(b, queries, -1) + first.bias
-        if self.own_pose:
-            out = out + states[:, :queries, self.hidden:] @ own
-        return out
+        return out.view(b, queries, -1) + base
 
-    def _empty_grids(self, states, b: int, queries: int, own, use: dict):
-        """``embed_sparse`` where no pair counts: the first layer's bias (+ the own-pose term), with no
-        embedding_bag, whose backward writes a gradient of the whole table at every step.
+    def _linked_once(self, out, use: dict):
+        """``embed_sparse``'s output where no pair counts (``out``: the first layer's bias + the
+        own-pose term), computed with no embedding_bag, whose backward writes a gradient of the whole
+        table at every step.
 
         The dense path gives every parameter of the pooling a gradient, zero where nobody was in a
         grid, so weight decay moves those parameters too; one zero-valued link per optimiser step
         (the first use of this copy of the weight) keeps that, without a table-sized gradient per
         step. A later forward before the same update adds to gradients that the first one gave."""
-        first = self.embedding[0]
-        out = first.bias.expand(b, queries, -1)
-        if self.own_pose:
-            out = out + states[:, :queries, self.hidden:] @ own
         if torch.is_grad_enabled() and not use["linked"]:
             use["linked"] = True
             out = out + sum(p.sum() for p in self.parameters()) * 0
@@ -195,7 +192,7 @@ class GridPooling(nn.Module):
     def _weights(self, weight: torch.Tensor, grid_dim: int) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """The first layer's weight as (its grid columns as a contiguous [C·n·n, out] table, its
         own-pose columns transposed [d_pose, out], whether this copy has been in a forward's graph:
-        ``{"linked": bool}``, for ``_empty_grids``).
+        ``{"linked": bool}``, for ``_linked_once``).
 
         ``embedding_bag`` is fast only on a contiguous table, so the transposed copy is made once and
         kept until the weight changes (its version counter moves on every optimiser step or load).
